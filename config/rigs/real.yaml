@@ -1,0 +1,15 @@
+# The real robot: SocketCAN on can0 (bring it up first: `ip link set can0 up type can bitrate 1000000`)
+# and OptiTrack Motive streaming NatNet from the capture PC. Set server_address to Motive's
+# "Local Interface" address and local_address to this machine's address on that network.
+emulated: false
+can:
+  interface: socketcan
+  channel: can0
+  bitrate: 1000000
+mocap:
+  server_address: 192.168.1.10
+  local_address: 192.168.1.20
+  multicast: false
+  multicast_group: 239.255.42.99
+  command_port: 1510
+  data_port: 1511

@@ -1,0 +1,15 @@
+# The emulated rig (default): digital twin + emulated CANopen drives and load-cell DAQ on a python-can
+# `virtual` bus (in-process, so the CAN nodes and the emulators share one process), and an emulated
+# Motive NatNet server on loopback.
+emulated: true
+can:
+  interface: virtual
+  channel: tdcr_sim
+  bitrate: 1000000
+mocap:
+  server_address: 127.0.0.1
+  local_address: 127.0.0.1
+  multicast: false
+  multicast_group: 239.255.42.99
+  command_port: 1510
+  data_port: 1511

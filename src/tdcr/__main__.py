@@ -1,0 +1,3 @@
+from tdcr.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The `tdcr` command line: one front door, a subcommand module per area."""

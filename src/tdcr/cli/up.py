@@ -1,0 +1,59 @@
+"""`tdcr up`: bring up the stack (emulated rig by default), `tdcr node NAME`: run one node."""
+
+from __future__ import annotations
+
+import importlib
+import os
+from pathlib import Path
+
+NODES = {  # tdcr node NAME -> module (also the ros2 run executables of package.xml/setup.py)
+    "sim_rig": "tdcr.nodes.sim_rig",
+    "motor_driver": "tdcr.nodes.motor_driver",
+    "loadcell": "tdcr.nodes.loadcell",
+    "mocap": "tdcr.nodes.mocap",
+    "recorder": "tdcr.nodes.recorder",
+    "trial_runner": "tdcr.nodes.trial_runner",
+    "estimator": "tdcr.nodes.estimator",
+    "monitor": "tdcr.nodes.monitor",
+}
+
+
+def register(sub) -> None:
+    p = sub.add_parser("up", help="bring up the stack: emulated rig by default, --rig real for the robot")
+    p.add_argument("--rig", default="sim", help="rig settings: sim, real, or a path (config/rigs/*.yaml)")
+    p.add_argument("--robot", type=Path, default=None, help="robot description (default config/robot.yaml)")
+    p.add_argument("--record", metavar="NAME", default=None, help="also record a bag into bags/NAME")
+    p.add_argument("--no-estimator", action="store_true", help="do not start the GAANet estimator")
+    p.add_argument("--model", type=Path, default=None, help="GAANet model file for the estimator")
+    p.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID (default: from the environment)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.set_defaults(func=_up)
+
+    n = sub.add_parser("node", help="run one node in this process (what `ros2 run tdcr NAME` runs)")
+    n.add_argument("name", choices=sorted(NODES))
+    n.add_argument("ros_args", nargs="*", help="passed to the node, e.g. --ros-args -p robot:=FILE")
+    n.set_defaults(func=_node)
+
+
+def _up(args) -> int:
+    from tdcr.description import load_robot
+    from tdcr.launcher import ProcessGroup, ros_environment
+    from tdcr.rig import load_rig
+    from tdcr.stack import stack_specs
+
+    robot = load_robot(args.robot)          # fail before starting anything on a bad description
+    rig = load_rig(args.rig)
+    env = ros_environment(args.domain_id)
+    print(f"[up] robot {robot.name} ({robot.source}); rig {args.rig} "
+          f"({'emulated' if rig.emulated else 'real'}: CAN {rig.can.interface}/{rig.can.channel}, "
+          f"Motive {rig.mocap.server_address}); ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, "
+          f"discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    specs = stack_specs(rig=args.rig, robot=args.robot, emulated=rig.emulated, record=args.record,
+                        estimate=not args.no_estimator, model=args.model)
+    return ProcessGroup(specs, env=env).run_until_signal(args.duration)
+
+
+def _node(args) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    module = importlib.import_module(NODES[args.name])
+    return int(module.main(["tdcr", *args.ros_args]) or 0)

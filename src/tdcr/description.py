@@ -1,0 +1,296 @@
+"""The robot description: config/robot.yaml loaded and validated once into typed, frozen objects."""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from tdcr.errors import ConfigError
+from tdcr.paths import config_dir
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+
+
+class _Model(BaseModel):
+    # Unknown keys are errors: a typo in a key must not silently fall back to a default.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Frames(_Model):
+    base: str = "tdcr_base"
+    mocap_world: str = "mocap_world"
+
+
+class Segment(_Model):
+    name: str
+    length: Positive
+    subsegments: Annotated[int, Field(ge=1, le=200)]
+    disk_mass: NonNegative
+    disk_thickness: NonNegative = 0.0
+
+    @property
+    def subsegment_length(self) -> float:
+        return self.length / self.subsegments
+
+
+class Material(_Model):
+    name: str = "TPU 95A"
+    youngs_modulus: Positive
+    poisson_ratio: Annotated[float, Field(gt=-1.0, lt=0.5)]
+    density: NonNegative
+
+    @property
+    def shear_modulus(self) -> float:
+        return self.youngs_modulus / (2.0 * (1.0 + self.poisson_ratio))
+
+
+class TendonRoute(_Model):
+    name: str
+    segment: Annotated[int, Field(ge=0)]
+    angle_deg: float
+
+    @property
+    def angle(self) -> float:
+        return math.radians(self.angle_deg)
+
+
+class Tendons(_Model):
+    pitch_radius: Positive
+    friction_coefficient: NonNegative = 0.0
+    routing: list[TendonRoute] = Field(min_length=1)
+
+
+class Drive(_Model):
+    tendon: str
+    node_id: Annotated[int, Field(ge=1, le=127)]
+
+
+class Actuators(_Model):
+    spool_radius: Positive
+    gear_ratio: Positive
+    encoder_increments: Annotated[int, Field(ge=1)]
+    torque_constant: Positive
+    max_current: Positive
+    travel_min: float
+    travel_max: float
+    tendon_stiffness: Positive
+    heartbeat_period: Positive = 0.1
+    drives: list[Drive] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _travel_ordered(self) -> Actuators:
+        if self.travel_min >= self.travel_max:
+            raise ValueError(f"travel_min ({self.travel_min}) must be below travel_max ({self.travel_max})")
+        return self
+
+
+class LoadCellChannel(_Model):
+    tendon: str
+    gain: Positive          # N per raw count
+    offset: float = 0.0     # N subtracted after scaling (factory zero)
+
+
+class LoadCells(_Model):
+    dbc: str
+    rate: Positive
+    range: Positive
+    noise_std: NonNegative
+    resolution: Positive
+    stale_timeout: Positive = 0.05
+    channels: list[LoadCellChannel] = Field(min_length=1)
+
+
+class Limits(_Model):
+    tension_max: Positive
+    tension_min: NonNegative = 0.0
+
+
+class RigidBody(_Model):
+    name: str
+    id: Annotated[int, Field(ge=0)]
+
+
+class RigidTransform(_Model):
+    """p_base = R(rotation_xyzw) @ p_world + translation."""
+
+    translation: Vec3
+    rotation_xyzw: tuple[float, float, float, float]
+
+    @model_validator(mode="after")
+    def _unit_quaternion(self) -> RigidTransform:
+        norm = math.sqrt(sum(q * q for q in self.rotation_xyzw))
+        if abs(norm - 1.0) > 1e-6:
+            raise ValueError(f"rotation_xyzw must be a unit quaternion (norm is {norm:.6f})")
+        return self
+
+    def matrix(self) -> np.ndarray:
+        """Rotation matrix (3, 3) of rotation_xyzw."""
+        x, y, z, w = self.rotation_xyzw
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ])
+
+    def apply(self, points_world: np.ndarray) -> np.ndarray:
+        """Map points (..., 3) from mocap_world to tdcr_base."""
+        return np.asarray(points_world) @ self.matrix().T + np.asarray(self.translation)
+
+
+class MocapBodies(_Model):
+    proximal: RigidBody
+    distal: RigidBody
+
+
+class Mocap(_Model):
+    rate: Positive
+    noise_std: NonNegative
+    occlusion_probability: Annotated[float, Field(ge=0.0, le=1.0)]
+    occlusion_frames: Annotated[int, Field(ge=1)] = 1
+    rigid_bodies: MocapBodies
+    world_to_base: RigidTransform
+
+
+class Topics(_Model):
+    tension: str
+    motor_state: str
+    motor_command: str
+    mocap_tips: str
+    sync_tension: str
+    estimate_tips: str
+    estimate_markers: str
+    estimate_error: str
+    trial_event: str
+    diagnostics: str = "/diagnostics"
+
+
+class RobotDescription(_Model):
+    """Everything about the robot that code may depend on. Build it with `load_robot`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, ignored_types=(cached_property,))
+
+    name: str
+    frames: Frames = Frames()
+    gravity: Vec3
+    segments: list[Segment] = Field(min_length=1)
+    backbone_profile: list[tuple[float, Positive]] = Field(min_length=1)
+    material: Material
+    tendons: Tendons
+    actuators: Actuators
+    loadcells: LoadCells
+    limits: Limits
+    mocap: Mocap
+    topics: Topics
+    source: Path | None = Field(default=None, exclude=True)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> RobotDescription:
+        names = self.tendon_names
+        if len(set(names)) != len(names):
+            raise ValueError(f"tendons.routing: tendon names must be unique, got {names}")
+        for i, route in enumerate(self.tendons.routing):
+            if route.segment >= len(self.segments):
+                raise ValueError(
+                    f"tendons.routing.{i}.segment: {route.segment} but there are only "
+                    f"{len(self.segments)} segments (indices start at 0)")
+        for key, items in (("actuators.drives", self.actuators.drives),
+                           ("loadcells.channels", self.loadcells.channels)):
+            got = [item.tendon for item in items]
+            if got != names:
+                raise ValueError(f"{key}: must list the tendons in routing order {names}, got {got}")
+        ids = [d.node_id for d in self.actuators.drives]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"actuators.drives: node ids must be unique, got {ids}")
+        fractions = [f for f, _ in self.backbone_profile]
+        if fractions[0] != 0.0 or fractions[-1] != 1.0 or any(b <= a for a, b in zip(fractions, fractions[1:])):
+            raise ValueError("backbone_profile: fractions must rise strictly from 0.0 to 1.0")
+        if self.limits.tension_max > self.loadcells.range:
+            raise ValueError(f"limits.tension_max ({self.limits.tension_max} N) exceeds the load-cell range "
+                             f"({self.loadcells.range} N): over-tension could not be measured")
+        return self
+
+    # Derived values, so nobody recomputes them with literals.
+    @property
+    def tendon_names(self) -> list[str]:
+        return [t.name for t in self.tendons.routing]
+
+    @property
+    def n_tendons(self) -> int:
+        return len(self.tendons.routing)
+
+    @property
+    def segment_lengths(self) -> list[float]:
+        return [s.length for s in self.segments]
+
+    @property
+    def total_length(self) -> float:
+        return float(sum(self.segment_lengths))
+
+    @property
+    def gravity_vector(self) -> np.ndarray:
+        return np.asarray(self.gravity, dtype=float)
+
+    def diameter_at(self, s: np.ndarray | float) -> np.ndarray:
+        """Backbone diameter [m] at arc length s [m] from the base (piecewise-linear profile)."""
+        s = np.asarray(s, dtype=float)
+        out = np.empty_like(s)
+        fx = np.array([f for f, _ in self.backbone_profile])
+        dy = np.array([d for _, d in self.backbone_profile])
+        start = 0.0
+        for seg in self.segments:
+            inside = (s >= start - 1e-12) & (s <= start + seg.length + 1e-12)
+            local = np.clip((s[inside] - start) / seg.subsegment_length, 0.0, seg.subsegments)
+            frac = local - np.minimum(np.floor(local), seg.subsegments - 1)
+            out[inside] = np.interp(frac, fx, dy)
+            start += seg.length
+        out[s > start] = dy[-1]
+        return out
+
+    def resolve(self, relative: str) -> Path:
+        """A path named in the description, relative to the description file's folder."""
+        base = self.source.parent if self.source is not None else config_dir()
+        return (base / relative).resolve()
+
+
+def _format_validation(err: ValidationError, source: str) -> str:
+    lines = [f"invalid robot description {source}:"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"  {key}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def parse_robot(data: Any, *, source: str = "<dict>", path: Path | None = None) -> RobotDescription:
+    """Validate an already-parsed mapping into a RobotDescription, or raise ConfigError naming the key."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"invalid robot description {source}: the top level must be a mapping of keys")
+    try:
+        robot = RobotDescription.model_validate({**data, "source": path})
+    except ValidationError as err:
+        raise ConfigError(_format_validation(err, source)) from err
+    dbc = robot.resolve(robot.loadcells.dbc)
+    if not dbc.is_file():
+        raise ConfigError(f"invalid robot description {source}:\n  loadcells.dbc: file not found: {dbc}")
+    return robot
+
+
+def load_robot(path: str | Path | None = None) -> RobotDescription:
+    """Load config/robot.yaml (or `path`). Every module takes robot parameters from the result."""
+    path = Path(path) if path is not None else config_dir() / "robot.yaml"
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"cannot read robot description {path}: {err.strerror}") from err
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(f"robot description {path} is not valid YAML: {err}") from err
+    return parse_robot(data, source=str(path), path=path.resolve())

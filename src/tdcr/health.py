@@ -1,0 +1,53 @@
+"""Plain health logic shared by nodes: topic rate meters and the stack monitor's verdicts."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+from tdcr.interfaces import Health
+
+
+@dataclass
+class RateMeter:
+    """Counts arrivals in a sliding window; `rate()` is messages per second over that window."""
+
+    window: float = 2.0
+    _times: deque = field(default_factory=deque)
+    total: int = 0
+
+    def tick(self, now: float) -> None:
+        self._times.append(now)
+        self.total += 1
+        self._trim(now)
+
+    def _trim(self, now: float) -> None:
+        while self._times and self._times[0] < now - self.window:
+            self._times.popleft()
+
+    def rate(self, now: float) -> float:
+        self._trim(now)
+        return len(self._times) / self.window
+
+    def age(self, now: float) -> float | None:
+        """Seconds since the last arrival (None if nothing arrived yet)."""
+        return now - self._times[-1] if self._times else None
+
+
+@dataclass
+class TopicWatch:
+    """Expected rate of one topic, judged as OK / WARN (slow) / STALE (nothing recently)."""
+
+    topic: str
+    min_rate: float
+    meter: RateMeter = field(default_factory=RateMeter)
+
+    def health(self, now: float) -> Health:
+        rate = self.meter.rate(now)
+        age = self.meter.age(now)
+        values = {"rate_hz": f"{rate:.1f}", "min_rate_hz": f"{self.min_rate:.1f}", "received": str(self.meter.total)}
+        if age is None or age > self.meter.window:
+            return Health(f"topic {self.topic}", Health.STALE, "no messages", values)
+        if rate < self.min_rate:
+            return Health(f"topic {self.topic}", Health.WARN, f"slow: {rate:.1f} Hz", values)
+        return Health(f"topic {self.topic}", Health.OK, f"{rate:.1f} Hz", values)

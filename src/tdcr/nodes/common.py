@@ -1,0 +1,118 @@
+"""What every node shares: QoS profiles, time and message conversions, diagnostics publishing."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from tdcr.interfaces import Health, TipPair
+
+# Sensor topics: reliable, with depth for ~4 s at 240 Hz so a busy recorder loses nothing (DESIGN.md).
+SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Events and commands: reliable; late joiners get the last trial event.
+EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
+                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                             reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+
+
+def to_time(stamp: float) -> Time:
+    """Seconds (float) -> builtin_interfaces/Time."""
+    sec = math.floor(stamp)
+    nsec = int(round((stamp - sec) * 1e9))
+    if nsec >= 1_000_000_000:
+        sec, nsec = sec + 1, nsec - 1_000_000_000
+    return Time(sec=int(sec), nanosec=nsec)
+
+
+def from_time(t: Time) -> float:
+    return t.sec + t.nanosec * 1e-9
+
+
+def now_s(node: Node) -> float:
+    return node.get_clock().now().nanoseconds * 1e-9
+
+
+def joint_state(stamp: float, names: Sequence[str], *, position: Iterable[float] = (),
+                velocity: Iterable[float] = (), effort: Iterable[float] = (), frame_id: str = "") -> JointState:
+    msg = JointState()
+    msg.header.stamp = to_time(stamp)
+    msg.header.frame_id = frame_id
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    msg.velocity = [float(v) for v in velocity]
+    msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def tips_to_pose_array(tips: TipPair, frame_id: str) -> PoseArray:
+    """[proximal, distal] tip positions -> PoseArray (orientation identity: only positions are measured)."""
+    msg = PoseArray()
+    msg.header.stamp = to_time(tips.stamp)
+    msg.header.frame_id = frame_id
+    for p in (tips.proximal, tips.distal):
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+        pose.orientation.w = 1.0
+        msg.poses.append(pose)
+    return msg
+
+
+def pose_array_to_tips(msg: PoseArray) -> TipPair:
+    if len(msg.poses) < 2:
+        raise ValueError(f"PoseArray with {len(msg.poses)} poses; expected [proximal, distal]")
+    pts = [np.array([p.position.x, p.position.y, p.position.z]) for p in msg.poses[:2]]
+    return TipPair(stamp=from_time(msg.header.stamp), proximal=pts[0], distal=pts[1])
+
+
+def diagnostic_array(stamp: float, statuses: Iterable[Health], *, hardware_id: str = "") -> DiagnosticArray:
+    arr = DiagnosticArray()
+    arr.header.stamp = to_time(stamp)
+    for h in statuses:
+        st = DiagnosticStatus()
+        st.level = bytes([h.level])
+        st.name = h.name
+        st.message = h.message
+        st.hardware_id = hardware_id
+        st.values = [KeyValue(key=str(k), value=str(v)) for k, v in h.values.items()]
+        arr.status.append(st)
+    return arr
+
+
+class DiagnosticsPublisher:
+    """Publishes a node's health at 1 Hz and whenever a status level changes (DESIGN.md)."""
+
+    def __init__(self, node: Node, collect, *, topic: str = "/diagnostics", hardware_id: str = "",
+                 period: float = 1.0) -> None:
+        self._node = node
+        self._collect = collect          # () -> Iterable[Health]
+        self._hardware_id = hardware_id
+        self._pub = node.create_publisher(DiagnosticArray, topic, DIAGNOSTICS_QOS)
+        self._levels: dict[str, int] = {}
+        node.create_timer(period, self.publish)
+
+    def publish(self) -> None:
+        statuses = list(self._collect())
+        self._levels = {h.name: h.level for h in statuses}
+        self._pub.publish(diagnostic_array(now_s(self._node), statuses, hardware_id=self._hardware_id))
+
+    def check_change(self) -> None:
+        """Call after state changes: publishes at once if any level differs from the last published."""
+        statuses = list(self._collect())
+        if {h.name: h.level for h in statuses} != self._levels:
+            self._levels = {h.name: h.level for h in statuses}
+            self._pub.publish(diagnostic_array(now_s(self._node), statuses, hardware_id=self._hardware_id))
+
+
+def declare(node: Node, name: str, default):
+    """Declare a parameter and return its value as a plain Python value."""
+    return node.declare_parameter(name, default).value

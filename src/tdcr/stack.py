@@ -1,0 +1,41 @@
+"""Which processes make up the stack, on the emulated rig and on the real robot.
+
+The emulated rig's python-can `virtual` bus is in-process, so on the sim rig the twin, the emulated
+drives, DAQ and Motive server, and the two CAN nodes are composed in one process (`sim_rig`). On
+the real robot each node is its own process on socketcan.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tdcr.launcher import NodeSpec
+
+
+def ros_params(**params: object) -> list[str]:
+    args = ["--ros-args"]
+    for key, value in params.items():
+        if value is None or value == "":
+            continue
+        args += ["-p", f"{key}:={value}"]
+    return args
+
+
+def stack_specs(*, rig: str = "sim", robot: Path | None = None, emulated: bool = True,
+                record: str | None = None, estimate: bool = True, model: Path | None = None) -> list[NodeSpec]:
+    common = {"robot": str(robot) if robot else None, "rig": rig}
+    specs: list[NodeSpec] = []
+    if emulated:
+        specs.append(NodeSpec("sim_rig", "tdcr.nodes.sim_rig", ros_params(**common)))
+    else:
+        specs.append(NodeSpec("motor_driver", "tdcr.nodes.motor_driver", ros_params(**common)))
+        specs.append(NodeSpec("loadcell", "tdcr.nodes.loadcell", ros_params(**common)))
+    specs.append(NodeSpec("mocap", "tdcr.nodes.mocap", ros_params(**common)))
+    specs.append(NodeSpec("monitor", "tdcr.nodes.monitor", ros_params(robot=common["robot"]), required=False))
+    if record:
+        specs.append(NodeSpec("recorder", "tdcr.nodes.recorder", ros_params(robot=common["robot"], bag=record)))
+    if estimate:
+        specs.append(NodeSpec("estimator", "tdcr.nodes.estimator",
+                              ros_params(robot=common["robot"], model=str(model) if model else None),
+                              required=False))
+    return specs

@@ -1,0 +1,65 @@
+"""Fixtures shared by all tests: a unique ROS domain per test, rclpy contexts, node processes."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+import rostools  # sets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST before anything starts DDS
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+
+@pytest.fixture
+def ros_domain(monkeypatch):
+    """A ROS domain id of this test's own; ROS_DOMAIN_ID is set for processes the test starts."""
+    dom = rostools.acquire_domain()
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(dom))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    yield dom
+    rostools.release_domain(dom)
+
+
+@pytest.fixture
+def ros_context(ros_domain):
+    """An initialised rclpy Context in the test's domain (nodes: rclpy.create_node(..., context=ctx))."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    yield ctx
+    if ctx.ok():
+        rclpy.shutdown(context=ctx)
+
+
+@pytest.fixture
+def executor(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+
+    ex = SingleThreadedExecutor(context=ros_context)
+    yield ex
+    ex.shutdown(timeout_sec=1.0)
+
+
+@pytest.fixture
+def node_process(ros_domain, tmp_path):
+    """Factory: node_process("tdcr.nodes.monitor", ["--ros-args", ...]) -> NodeProcess, stopped after."""
+    started: list[rostools.NodeProcess] = []
+
+    def start(module: str, args: list[str] | None = None, **kw) -> rostools.NodeProcess:
+        p = rostools.NodeProcess(module, args or [], domain=ros_domain, log_dir=tmp_path, **kw)
+        started.append(p)
+        return p
+
+    yield start
+    for p in reversed(started):
+        p.stop()
+
+
+@pytest.fixture
+def robot():
+    from tdcr.description import load_robot
+
+    return load_robot()
