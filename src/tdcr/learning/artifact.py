@@ -1,0 +1,223 @@
+"""Model artefacts: save and `load_model` trained GAANet / MLP files (models/*.pt), refusing bad ones.
+
+A file is a plain dict that `torch.load(path, weights_only=True)` reads (tensors, str, numbers, lists,
+dicts only: no pickled code):
+
+    format "tdcr-model", version, kind ("gaanet" | "mlp" | "gaanet-hysteresis"), config (the model's
+    dataclass as a dict, so the file rebuilds its network), state_dict, normalisation (Normaliser),
+    tendon_names, robot {name, fingerprint, fields}, metrics, training (data, split, seed, epochs, time),
+    checksum (sha256 over everything above; a flipped byte that still unpickles is caught).
+
+`load_model(path, robot=robot)` checks format, checksum and the robot fingerprint (a hash of the
+description fields the tension-to-tip map depends on) and raises ModelError saying what to do.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from tdcr.description import RobotDescription, load_robot
+from tdcr.errors import ModelError
+from tdcr.learning.data import Array, Normaliser, history_windows
+from tdcr.learning.gaanet import GAANet, GAANetConfig
+from tdcr.learning.mlp import MLP, MLPConfig
+from tdcr.paths import models_dir
+
+FORMAT = "tdcr-model"
+VERSION = 1
+KINDS = ("gaanet", "mlp", "gaanet-hysteresis")
+# The description fields a tension -> tip map depends on: geometry, material, routing, gravity.
+# Topic names, CAN ids, mocap noise etc. can change without invalidating a model.
+ROBOT_FIELDS = ("gravity", "segments", "backbone_profile", "material", "tendons")
+
+
+def robot_fields(robot: RobotDescription) -> dict:
+    return json.loads(robot.model_dump_json(include=set(ROBOT_FIELDS)))
+
+
+def robot_fingerprint(robot: RobotDescription) -> str:
+    """sha256 (hex, 16 chars) of the model-relevant description fields, canonical JSON."""
+    blob = json.dumps(robot_fields(robot), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def build_module(kind: str, config: dict) -> nn.Module:
+    """The untrained network of a kind from its config dict (a checkpoint rebuilds itself)."""
+    try:
+        if kind in ("gaanet", "gaanet-hysteresis"):
+            return GAANet(GAANetConfig.from_dict(config))
+        if kind == "mlp":
+            return MLP(MLPConfig.from_dict(config))
+    except (TypeError, ValueError) as err:
+        raise ModelError(f"cannot build a {kind} from its stored config: {err}") from err
+    raise ModelError(f"unknown model kind {kind!r}; known kinds: {', '.join(KINDS)}")
+
+
+def _checksum(payload: dict) -> str:
+    h = hashlib.sha256()
+    head = {k: payload[k] for k in sorted(payload) if k not in ("state_dict", "checksum")}
+    h.update(json.dumps(head, sort_keys=True, default=str).encode())
+    for name in sorted(payload["state_dict"]):
+        t = payload["state_dict"][name]
+        h.update(name.encode())
+        h.update(str(t.dtype).encode() + str(tuple(t.shape)).encode())
+        h.update(t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+class TipModel:
+    """A loaded model: `.predict(tensions (N, m) [N]) -> (N, 2, 3) [m]` in tdcr_base.
+
+    For a fast path of your own: `y = model.module(model.normalise_input(torch_tensions))`, then
+    `model.denormalise_output(y)`; `.module` is in eval mode on `.device`.
+    """
+
+    def __init__(self, payload: dict, module: nn.Module, device: torch.device, path: Path | None = None):
+        self.payload = payload
+        self.path = path
+        self.kind: str = payload["kind"]
+        self.tendon_names: list[str] = list(payload["tendon_names"])
+        self.config: dict = dict(payload["config"])
+        self.metrics: dict = dict(payload.get("metrics", {}))
+        self.training: dict = dict(payload.get("training", {}))
+        self.robot_name: str = payload["robot"]["name"]
+        self.robot_fingerprint: str = payload["robot"]["fingerprint"]
+        self.normaliser = Normaliser.from_dict(payload["normalisation"])
+        self.history: int = int(self.config.get("history", 0))
+        self.device = device
+        self.module = module.to(device).eval()
+
+    def normalise_input(self, tensions: Array) -> Array:
+        return self.normaliser.normalise_input(tensions)
+
+    def denormalise_output(self, y: Array) -> Array:
+        return self.normaliser.denormalise_output(y)
+
+    @torch.no_grad()
+    def predict(self, tensions: np.ndarray, *, past: np.ndarray | None = None, batch_size: int = 4096) -> np.ndarray:
+        """Tip positions (N, 2, 3) [m] for tensions (N, m) [N] in `tendon_names` order.
+
+        The hysteresis-aware kind also needs `past` (N, H, m) [N]; without it the rows of `tensions`
+        are taken as one consecutive series (e.g. a trial) and the history is built from them.
+        """
+        t = np.asarray(tensions, dtype=np.float64)
+        if t.ndim != 2 or t.shape[1] != len(self.tendon_names):
+            raise ModelError(f"tensions must be (N, {len(self.tendon_names)}) in order {self.tendon_names}, "
+                             f"got shape {t.shape}")
+        if not np.isfinite(t).all():
+            raise ModelError("tensions hold NaN or inf; drop or repair those samples before predicting")
+        if self.history and past is None:
+            past = history_windows(t, np.zeros(len(t), dtype=int), np.arange(len(t), dtype=float), self.history)
+        out = np.empty((len(t), 2, 3))
+        for a in range(0, len(t), batch_size):
+            x = torch.from_numpy(self.normalise_input(t[a:a + batch_size])).to(self.device)
+            p = None
+            if self.history:
+                p = torch.from_numpy(self.normalise_input(past[a:a + batch_size])).to(self.device)
+            out[a:a + batch_size] = self.denormalise_output(self.module(x, p).double().cpu().numpy())
+        return out
+
+    def __repr__(self) -> str:
+        return f"TipModel(kind={self.kind!r}, robot={self.robot_name!r}, path={str(self.path)!r})"
+
+
+def save_artifact(path: str | Path, *, kind: str, config: dict, module: nn.Module, normaliser: Normaliser,
+                  tendon_names: list[str], robot: RobotDescription, metrics: dict | None = None,
+                  training: dict | None = None) -> Path:
+    """Write a model file atomically (temporary file + rename)."""
+    if kind not in KINDS:
+        raise ModelError(f"unknown model kind {kind!r}; known kinds: {', '.join(KINDS)}")
+    payload: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION, "kind": kind, "config": config,
+        "state_dict": {k: v.detach().cpu().clone() for k, v in module.state_dict().items()},
+        "normalisation": normaliser.to_dict(), "tendon_names": list(tendon_names),
+        "robot": {"name": robot.name, "fingerprint": robot_fingerprint(robot), "fields": robot_fields(robot)},
+        "metrics": json.loads(json.dumps(metrics or {})), "training": json.loads(json.dumps(training or {})),
+    }
+    payload["checksum"] = _checksum(payload)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".pt.tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(payload, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _field_differences(stored: dict, current: dict, prefix: str = "") -> list[str]:
+    diffs = []
+    for key in sorted(set(stored) | set(current)):
+        a, b = stored.get(key), current.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            diffs += _field_differences(a, b, name + ".")
+        elif isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and all(isinstance(x, dict) for x in a + b):
+            for i, (x, y) in enumerate(zip(a, b)):
+                diffs += _field_differences(x, y, f"{name}.{i}.")
+        elif a != b:
+            diffs.append(f"{name}: model {a!r}, robot {b!r}")
+    return diffs
+
+
+def read_payload(path: str | Path) -> dict:
+    """The verified dict of a model file (format, version, checksum), or ModelError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"model file {path} does not exist; train one with `tdcr train` or pass --model")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # truncated zip, flipped bytes, pickled code (weights_only refuses it), ...
+        first = str(err).splitlines()[0] if str(err) else ""
+        raise ModelError(f"model file {path} is corrupt or not a tdcr model ({type(err).__name__}: {first[:200]}); "
+                         f"re-train it or restore it from git") from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ModelError(f"{path} is not a tdcr model file (no format {FORMAT!r})")
+    if payload.get("version") != VERSION:
+        raise ModelError(f"{path} has model format version {payload.get('version')}, this tdcr reads "
+                         f"{VERSION}; re-train it with this version")
+    required = ("kind", "config", "state_dict", "normalisation", "tendon_names", "robot", "checksum")
+    missing = [k for k in required if k not in payload]
+    if missing:
+        raise ModelError(f"model file {path} is incomplete (missing {missing}); re-train it")
+    if _checksum(payload) != payload["checksum"]:
+        raise ModelError(f"model file {path} is corrupt (checksum mismatch); re-train or restore it")
+    return payload
+
+
+def load_model(path: str | Path | None = None, *, robot: RobotDescription | None = None,
+               device: str | torch.device | None = None) -> TipModel:
+    """Load and verify a model file (default models/gaanet.pt) for `robot` (default: load_robot())."""
+    path = Path(path) if path is not None else models_dir() / "gaanet.pt"
+    robot = robot if robot is not None else load_robot()
+    payload = read_payload(path)
+    stored = payload["robot"]
+    if stored.get("fingerprint") != robot_fingerprint(robot):
+        diffs = _field_differences(stored.get("fields", {}), robot_fields(robot))
+        detail = "; ".join(diffs[:5]) + (" ..." if len(diffs) > 5 else "")
+        raise ModelError(f"model {path} was trained for robot description {stored.get('name')!r} "
+                         f"(fingerprint {stored.get('fingerprint')}), not for {robot.name!r} "
+                         f"({robot_fingerprint(robot)}): {detail or 'fields differ'}. "
+                         f"Re-train it on data of this robot (`tdcr train`)")
+    if list(payload["tendon_names"]) != robot.tendon_names:
+        raise ModelError(f"model {path} expects tendons {payload['tendon_names']}, robot has {robot.tendon_names}")
+    module = build_module(payload["kind"], payload["config"])
+    try:
+        module.load_state_dict(payload["state_dict"])
+    except RuntimeError as err:
+        raise ModelError(f"model file {path}: weights do not fit its config ({str(err).splitlines()[0]}); "
+                         f"re-train it") from err
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    return TipModel(payload, module, dev, path)
