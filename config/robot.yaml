@@ -108,6 +108,16 @@ mocap:
   world_to_base:
     translation: [0.0, 0.0, 0.5]
     rotation_xyzw: [-0.7071067811865476, 0.0, 0.0, 0.7071067811865476]
+  # Calibration markers on the base mount, positions in tdcr_base [m] (three on the base plate, 120 deg
+  # apart at 40 mm radius, one on a 30 mm post so the set is not planar). Motive streams them as the
+  # marker set `marker_set`, markers in this order; `tdcr mocap calibrate` fits world_to_base to them.
+  base_markers:
+    marker_set: tdcr_base
+    markers:
+      - {name: base_1, position: [0.040, 0.0, -0.005]}
+      - {name: base_2, position: [-0.020, 0.034641, -0.005]}
+      - {name: base_3, position: [-0.020, -0.034641, -0.005]}
+      - {name: base_post, position: [0.0, 0.040, -0.035]}
 
 topics:
   tension: /tdcr/tendon/tension

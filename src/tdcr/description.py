@@ -150,6 +150,18 @@ class MocapBodies(_Model):
     distal: RigidBody
 
 
+class BaseMarker(_Model):
+    name: str
+    position: Vec3          # m, in tdcr_base
+
+
+class BaseMarkers(_Model):
+    """Calibration markers fixed to the base, streamed by Motive as one marker set (`tdcr mocap calibrate`)."""
+
+    marker_set: str
+    markers: list[BaseMarker] = Field(min_length=3)
+
+
 class Mocap(_Model):
     rate: Positive
     noise_std: NonNegative
@@ -157,6 +169,7 @@ class Mocap(_Model):
     occlusion_frames: Annotated[int, Field(ge=1)] = 1
     rigid_bodies: MocapBodies
     world_to_base: RigidTransform
+    base_markers: BaseMarkers | None = None
 
 
 class Topics(_Model):
