@@ -1,0 +1,271 @@
+"""rosbag2 (MCAP, metadata v9) writing and reading through `rosbags`, with bounded loss on a crash.
+
+The writer stores the serialized CDR bytes that arrived (no re-serialisation) under the standard
+message definitions of rosbags' ROS 2 Jazzy typestore, so `ros2 bag`, Foxglove and the `mcap`
+reader with `mcap-ros2-support` decode the bags. rosbags' MCAP back-end buffers a chunk of 1 MiB
+before it reaches the file (several seconds of our topics); `_FlushingMcapWriter` closes a chunk
+every `flush_period` instead and flushes it to the OS, so a SIGKILL loses at most that period
+(plus what `tdcr bag recover` cannot read of the last, half-written chunk).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.errors import ReaderError, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.typesys import Stores, get_typestore
+
+from tdcr.errors import BagError
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+STRING = "std_msgs/msg/String"
+DIAGNOSTIC_ARRAY = "diagnostic_msgs/msg/DiagnosticArray"
+MARKER_ARRAY = "visualization_msgs/msg/MarkerArray"
+METADATA_VERSION = 9      # rosbag2 metadata.yaml version (Jazzy)
+RECORDER_STATE = "recorder_state.json"   # sidecar the recorder refreshes while writing (for recover)
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Any:
+    """rosbags' ROS 2 Jazzy typestore: the message definitions and hashes of the standard types."""
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def qos(*, reliable: bool = True, transient_local: bool = False, depth: int = 1000) -> Qos:
+    """An offered QoS profile as stored in metadata.yaml (what `ros2 bag play` re-offers)."""
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth,
+               QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+               QosDurability.TRANSIENT_LOCAL if transient_local else QosDurability.VOLATILE,
+               zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+
+
+def mcap_path(bag: Path) -> Path:
+    """The MCAP file rosbags writes for a bag folder (bags/<name>/<name>.mcap)."""
+    return bag / f"{bag.name}.mcap"
+
+
+def os_error_text(err: OSError, path: Path) -> str:
+    """A message that says what happened to the disk and what to do."""
+    if err.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return (f"disk full while writing {path} ({err.strerror}): free space; what was written before "
+                f"is kept; run `tdcr bag recover {path}` to make the bag readable")
+    if err.errno in (errno.EACCES, errno.EPERM, errno.EROFS):
+        return f"cannot write to {path} ({err.strerror}): choose a writable folder (--out / TDCR_BAGS_DIR)"
+    return f"cannot write {path}: {err.strerror or err}"
+
+
+def check_writable(folder: Path) -> None:
+    """Fail before recording starts if bags cannot be created in `folder` (clear error, no data at risk)."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / f".tdcr-write-probe-{os.getpid()}"
+        probe.write_bytes(b"x")
+        probe.unlink()
+    except OSError as err:
+        raise BagError(os_error_text(err, folder)) from err
+
+
+class _FlushingMcapWriter(McapWriter):
+    """rosbags' MCAP storage, closing a chunk every `flush_period` seconds and flushing it to the file."""
+
+    flush_period = 0.5
+
+    def __init__(self, path: Path, compression: Any) -> None:
+        super().__init__(path, compression)
+        self._last_close = time.monotonic()
+
+    def close_chunk(self) -> None:
+        super().close_chunk()
+        self.bio.flush()
+        self._last_close = time.monotonic()
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        super().write(connection, timestamp, data)
+        if time.monotonic() - self._last_close >= self.flush_period:
+            self.close_chunk()
+
+    def flush(self) -> None:
+        if self.chunk.msgs:
+            self.close_chunk()
+
+
+class _Writer(Writer):
+    # Back-ends are chosen from this class-level registry (rosbags' own design): swap in ours.
+    STORAGE_PLUGINS = {StoragePlugin.MCAP: _FlushingMcapWriter}
+
+
+class BagWriter:
+    """Writes one bag folder; topics are added on first use; every OS error becomes a BagError.
+
+    After a write error the writer is `failed`: later messages are counted in `lost`, never written,
+    and what reached the file before stays recoverable.
+    """
+
+    def __init__(self, path: str | Path, *, flush_period: float = 0.5) -> None:
+        self.path = Path(path)
+        if self.path.exists():
+            raise BagError(f"{self.path} exists already; choose another name (bags are never overwritten)")
+        check_writable(self.path.parent)
+        self._writer = _Writer(self.path, version=METADATA_VERSION, storage_plugin=StoragePlugin.MCAP)
+        try:
+            self._writer.open()
+        except OSError as err:
+            raise BagError(os_error_text(err, self.path)) from err
+        self._writer.storage.flush_period = flush_period
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.lost = 0
+        self.error: str | None = None
+        self.closed = False
+
+    @property
+    def failed(self) -> bool:
+        return self.error is not None
+
+    def add_topic(self, topic: str, msgtype: str, offered_qos: Qos | None = None, *,
+                  msgdef: str | None = None) -> None:
+        """Register a topic; the definition comes from the typestore unless `msgdef` is given (recover)."""
+        if topic in self._connections:
+            return
+        rihs01 = typestore().hash_rihs01(msgtype) if msgdef is not None else None
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=typestore(), msgdef=msgdef, rihs01=rihs01,
+            offered_qos_profiles=[offered_qos or qos()])
+        self.counts[topic] = 0
+
+    def write(self, topic: str, stamp_ns: int, data: bytes | memoryview) -> bool:
+        """Store one serialized message (topic added before); False when it could not be written."""
+        if self.failed or self.closed:
+            self.lost += 1
+            return False
+        try:
+            self._writer.write(self._connections[topic], stamp_ns, data)
+        except KeyError as err:
+            raise BagError(f"topic {topic} was not added to bag {self.path}") from err
+        except OSError as err:
+            self._fail(err)
+            self.lost += 1
+            return False
+        self.counts[topic] += 1
+        return True
+
+    def flush(self) -> None:
+        """Push the pending chunk to the file (the recorder calls this on a timer, too)."""
+        if self.failed or self.closed:
+            return
+        try:
+            self._writer.storage.flush()
+        except OSError as err:
+            self._fail(err)
+
+    def set_custom(self, key: str, value: str) -> None:
+        """A metadata.yaml custom_data entry (written at close)."""
+        self._writer.set_custom_data(key, value)
+
+    def _fail(self, err: OSError) -> None:
+        self.error = os_error_text(err, self.path)
+
+    def close(self) -> None:
+        """Write the MCAP summary and metadata.yaml. Raises BagError (after keeping the data) on failure."""
+        if self.closed:
+            return
+        self.closed = True
+        if self.failed:
+            self._abandon()
+            raise BagError(self.error)
+        try:
+            self._writer.close()
+        except (OSError, WriterError) as err:
+            self._abandon()
+            text = os_error_text(err, self.path) if isinstance(err, OSError) else str(err)
+            raise BagError(f"closing {self.path} failed: {text}") from err
+
+    def _abandon(self) -> None:
+        """Close the file handle without a summary: the chunks already flushed stay recoverable."""
+        storage = self._writer.storage
+        self._writer.storage = None
+        if storage is not None:
+            try:
+                storage.bio.close()
+            except OSError:
+                pass  # the buffered tail could not be written either: recover reads what is there
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    data: bytes
+
+
+def open_reader(path: str | Path) -> Any:
+    """rosbags' rosbag2 reader, opened; a bag killed before closing gets a message saying what to do."""
+    from rosbags.rosbag2 import Reader
+
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"no bag at {path}")
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        raise BagError(f"{path} has no metadata.yaml: the recording did not close cleanly; "
+                       f"run `tdcr bag recover {path}`")
+    try:
+        reader = Reader(path)
+        reader.open()
+    except (ReaderError, OSError) as err:
+        raise BagError(f"cannot read bag {path}: {err}; if it was not closed cleanly, "
+                       f"run `tdcr bag recover {path}`") from err
+    return reader
+
+
+def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    """(topic, log_time_ns, decoded message) in log-time order, decoded with the rosbags typestore."""
+    store = typestore()
+    reader = open_reader(path)
+    try:
+        wanted = set(topics) if topics is not None else None
+        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        for conn, t, raw in reader.messages(connections=conns):
+            yield conn.topic, t, store.deserialize_cdr(raw, conn.msgtype)
+    except ReaderError as err:
+        raise BagError(f"cannot read bag {path}: {err}") from err
+    finally:
+        reader.close()
+
+
+def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
+    """topic -> (message type, message count) from the bag's metadata."""
+    reader = open_reader(path)
+    try:
+        out: dict[str, tuple[str, int]] = {}
+        for c in reader.connections:
+            typ, n = out.get(c.topic, (c.msgtype, 0))
+            out[c.topic] = (typ, n + c.msgcount)
+        return out
+    finally:
+        reader.close()
+
+
+def custom_data(path: str | Path) -> dict[str, str]:
+    reader = open_reader(path)
+    try:
+        return dict(reader.metadata.custom or {})
+    finally:
+        reader.close()
+
+
+def stamp_s(msg: Any) -> float:
+    """header.stamp of a decoded message, in seconds."""
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9

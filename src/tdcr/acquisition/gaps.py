@@ -1,0 +1,79 @@
+"""Drop detection: messages missing from a stream, seen from stamp gaps or from sequence counters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class StampGaps:
+    """Counts messages missing from a stream of nominal `period` from the gaps between stamps.
+
+    A gap longer than `tolerance` periods counts round(gap / period) - 1 missing messages, so jitter
+    of up to half a period is never called a drop.
+    """
+
+    period: float
+    tolerance: float = 1.5
+    received: int = 0
+    gaps: int = 0
+    missing: int = 0
+    out_of_order: int = 0
+    largest_gap: float = 0.0
+    _last: float | None = None
+
+    def add(self, stamp: float) -> int:
+        """Returns the messages found missing just before this one."""
+        self.received += 1
+        if self._last is None:
+            self._last = stamp
+            return 0
+        dt = stamp - self._last
+        if dt <= 0:
+            self.out_of_order += 1
+            return 0
+        self._last = stamp
+        self.largest_gap = max(self.largest_gap, dt)
+        if dt > self.tolerance * self.period:
+            lost = max(1, int(round(dt / self.period)) - 1)
+            self.gaps += 1
+            self.missing += lost
+            return lost
+        return 0
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "gaps": self.gaps, "missing": self.missing,
+                "out_of_order": self.out_of_order, "largest_gap_s": round(self.largest_gap, 6)}
+
+
+@dataclass
+class SequenceGaps:
+    """Counts values skipped by a wrapping counter (DAQ sample counter, mocap frame number)."""
+
+    modulus: int = 0             # 0: no wrap (mocap frame numbers), else e.g. 256 for an 8-bit counter
+    received: int = 0
+    gaps: int = 0
+    missing: int = 0
+    repeats: int = 0
+    _last: int | None = None
+
+    def add(self, value: int) -> int:
+        self.received += 1
+        if self._last is None:
+            self._last = value
+            return 0
+        step = value - self._last
+        if self.modulus:
+            step %= self.modulus
+        self._last = value
+        if step == 1:
+            return 0
+        if step <= 0:
+            self.repeats += 1     # a restart or repeat: not a drop
+            return 0
+        self.gaps += 1
+        self.missing += step - 1
+        return step - 1
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "gaps": self.gaps, "missing": self.missing, "repeats": self.repeats}

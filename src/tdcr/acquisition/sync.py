@@ -1,0 +1,172 @@
+"""Tension-to-mocap synchronisation: one tension vector per valid mocap frame, at that frame's stamp.
+
+The load cells run at the DAQ rate (240 Hz here), the cameras at 120 Hz, on separate clocks mapped to
+ROS time by their nodes. For each valid frame at stamp t the tension is linearly interpolated between
+the DAQ samples just before and just after t, and the pair carries t itself (the identical stamp),
+which is what the paper's dataset is: synchronised 120 Hz (tension, tip) pairs (Sec. III).
+
+The skew of a pair is how far the farther of those two samples lies from t:
+max(t - t_before, t_after - t). With 240 Hz samples it is at most ~4.2 ms; a lost DAQ sample widens
+it to ~8.3 ms. A pair whose skew exceeds `max_skew` is not made and is counted, because there the
+interpolation would bridge a gap instead of two neighbouring samples.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+def frame_valid(msg) -> bool:
+    """Is a decoded geometry_msgs/PoseArray mocap frame (rclpy or rosbags object) a tracked frame?
+
+    Valid when both tips are there and finite, and no orientation is the zero quaternion (how the mocap
+    node marks an untracked rigid body; Motive keeps streaming its last pose, docs/mocap.md).
+    """
+    if len(msg.poses) < 2:
+        return False
+    for p in msg.poses[:2]:
+        q = p.orientation
+        if not all(math.isfinite(v) for v in (p.position.x, p.position.y, p.position.z)):
+            return False
+        if q.x == 0.0 and q.y == 0.0 and q.z == 0.0 and q.w == 0.0:
+            return False
+    return True
+
+
+@dataclass(frozen=True, slots=True)
+class SyncPair:
+    stamp: float                 # s, the mocap frame's stamp
+    tensions: np.ndarray         # (m,) N, interpolated at `stamp`
+    proximal: np.ndarray         # (3,) m
+    distal: np.ndarray           # (3,) m
+    skew: float                  # s, farther bracketing sample's distance from `stamp`
+    frame: int = 0
+    stamp_ns: int = 0            # the frame's stamp exactly as it arrived (ns), copied to the pair
+
+
+@dataclass
+class SyncStats:
+    frames: int = 0              # mocap frames seen
+    invalid: int = 0             # frames with an untracked tip (occluded): never paired
+    paired: int = 0
+    rejected_skew: int = 0       # bracketing samples further than max_skew
+    rejected_no_tension: int = 0  # no tension sample before, or none after within max_wait
+    skews: list[float] = field(default_factory=list)
+
+    @property
+    def rejected(self) -> int:
+        return self.rejected_skew + self.rejected_no_tension
+
+    def skew_max(self) -> float:
+        return max(self.skews) if self.skews else 0.0
+
+    def skew_p99(self) -> float:
+        return float(np.percentile(self.skews, 99)) if self.skews else 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    stamp: float
+    proximal: np.ndarray
+    distal: np.ndarray
+    frame: int
+    stamp_ns: int
+
+
+class TensionSync:
+    """Pairs mocap frames with interpolated tensions; a frame waits (up to `max_wait`) for the next sample."""
+
+    def __init__(self, *, max_skew: float = 0.005, max_wait: float = 0.25, history: float = 2.0) -> None:
+        if max_skew <= 0:
+            raise ValueError("max_skew must be positive")
+        self.max_skew = max_skew
+        self.max_wait = max_wait
+        self.history = history
+        self._t: list[float] = []            # sorted tension stamps within `history`
+        self._v: list[np.ndarray] = []
+        self._pending: deque[_Frame] = deque()
+        self.stats = SyncStats()
+
+    def add_tension(self, stamp: float, tensions: np.ndarray) -> list[SyncPair]:
+        """A DAQ sample; returns the pairs of frames that were waiting for it."""
+        vec = np.asarray(tensions, dtype=np.float64)
+        if not self._t or stamp > self._t[-1]:
+            self._t.append(stamp)
+            self._v.append(vec)
+        else:  # late or duplicate sample: keep the buffer sorted, drop exact duplicates
+            i = bisect.bisect_left(self._t, stamp)
+            if i < len(self._t) and self._t[i] == stamp:
+                return self._drain()
+            self._t.insert(i, stamp)
+            self._v.insert(i, vec)
+        self._trim()
+        return self._drain()
+
+    def add_frame(self, stamp: float, proximal: np.ndarray, distal: np.ndarray, *, valid: bool = True,
+                  frame: int = 0, stamp_ns: int | None = None) -> list[SyncPair]:
+        """A mocap frame; returns its pair now if the sample after it has arrived already."""
+        self.stats.frames += 1
+        if not valid:
+            self.stats.invalid += 1
+            return self._drain()
+        ns = int(round(stamp * 1e9)) if stamp_ns is None else int(stamp_ns)
+        self._pending.append(_Frame(stamp, np.asarray(proximal, float), np.asarray(distal, float), frame, ns))
+        return self._drain()
+
+    def expire(self, now: float) -> list[SyncPair]:
+        """Give up on frames older than `max_wait` at ROS time `now` (the DAQ stopped or lags)."""
+        out = self._drain()
+        while self._pending and now - self._pending[0].stamp > self.max_wait:
+            self._pending.popleft()
+            self.stats.rejected_no_tension += 1
+        return out
+
+    def flush(self) -> None:
+        """At the end of a recording: every frame still waiting is counted as unpaired."""
+        self.stats.rejected_no_tension += len(self._pending)
+        self._pending.clear()
+
+    @property
+    def pending(self) -> int:
+        return len(self._pending)
+
+    def _trim(self) -> None:
+        # Keep `history` seconds, but never drop samples that a waiting frame still needs.
+        horizon = self._t[-1] - self.history
+        if self._pending:
+            horizon = min(horizon, self._pending[0].stamp - self.max_skew)
+        cut = bisect.bisect_left(self._t, horizon)
+        if cut > 1:
+            del self._t[:cut - 1], self._v[:cut - 1]
+
+    def _drain(self) -> list[SyncPair]:
+        out: list[SyncPair] = []
+        while self._pending and self._t and self._pending[0].stamp <= self._t[-1]:
+            pair = self._resolve(self._pending.popleft())
+            if pair is not None:
+                out.append(pair)
+        return out
+
+    def _resolve(self, f: _Frame) -> SyncPair | None:
+        i = bisect.bisect_left(self._t, f.stamp)     # self._t[i] >= f.stamp (exists: see _drain)
+        if self._t[i] == f.stamp:
+            tens, skew = self._v[i].copy(), 0.0
+        elif i == 0:
+            self.stats.rejected_no_tension += 1      # no sample before this frame
+            return None
+        else:
+            t0, t1 = self._t[i - 1], self._t[i]
+            skew = max(f.stamp - t0, t1 - f.stamp)
+            if skew > self.max_skew:
+                self.stats.rejected_skew += 1
+                return None
+            w = (f.stamp - t0) / (t1 - t0)
+            tens = (1.0 - w) * self._v[i - 1] + w * self._v[i]
+        self.stats.paired += 1
+        self.stats.skews.append(skew)
+        return SyncPair(f.stamp, tens, f.proximal, f.distal, skew, f.frame, f.stamp_ns)

@@ -1,0 +1,114 @@
+"""`tdcr bag info|recover|qa PATH` and `tdcr record NAME`: recorded bags from the command line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("bag", help="inspect, recover and quality-check recorded bags")
+    bsub = p.add_subparsers(dest="bag_command", metavar="ACTION", required=True)
+    i = bsub.add_parser("info", help="topics, counts, duration and the recorder's loss report of a bag")
+    i.add_argument("path", type=Path)
+    i.set_defaults(func=_info)
+    r = bsub.add_parser("recover", help="make a bag readable after the recorder was killed (keeps the damaged file)")
+    r.add_argument("path", type=Path)
+    r.add_argument("--force", action="store_true", help="rewrite even if the bag reads fine")
+    r.add_argument("--robot", type=Path, default=None)
+    r.set_defaults(func=_recover)
+    q = bsub.add_parser("qa", help="per-trial QA summary (printed; stored as qa.txt/qa.json beside the bag)")
+    q.add_argument("path", type=Path)
+    q.add_argument("--robot", type=Path, default=None)
+    q.add_argument("--no-write", action="store_true", help="print only")
+    q.set_defaults(func=_qa)
+
+    rec = sub.add_parser("record", help="record the stack's topics into bags/NAME (Ctrl-C closes the bag)")
+    rec.add_argument("name", help="bag name: the folder bags/NAME/ (never overwritten)")
+    rec.add_argument("--out", type=Path, default=None, help="folder for bags (default bags/ or TDCR_BAGS_DIR)")
+    rec.add_argument("--robot", type=Path, default=None)
+    rec.add_argument("--max-skew", type=float, default=0.005, help="s, largest tension-sample distance of a pair")
+    rec.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    rec.set_defaults(func=_record)
+
+
+def _info(args) -> int:
+    from tdcr.acquisition import bagio
+    from tdcr.acquisition.recover import is_readable
+
+    if not is_readable(args.path):
+        bagio.open_reader(args.path)   # raises the BagError that says what to do
+    topics = bagio.bag_topics(args.path)
+    reader = bagio.open_reader(args.path)
+    try:
+        meta = reader.metadata
+        start, end = meta.start_time * 1e-9, meta.end_time * 1e-9
+        size = sum(p.stat().st_size for p in args.path.glob("*.mcap"))
+    finally:
+        reader.close()
+    custom = bagio.custom_data(args.path)
+    report = json.loads(custom.get("tdcr.recorder", "{}"))
+    duration = max(0.0, end - start) if meta.message_count else 0.0
+    print(f"bag {args.path}: {meta.message_count} messages, {duration:.1f} s, {size / 1e6:.2f} MB "
+          f"(rosbag2 v{bagio.METADATA_VERSION}, mcap)")
+    for topic, (typ, n) in sorted(topics.items()):
+        rate = n / duration if duration > 0 else 0.0
+        print(f"  {topic:<24} {typ:<36} {n:>8}  {rate:7.1f} Hz")
+    if report:
+        print(f"  recorder: lost {report.get('lost_messages', 0)}, pairs {report.get('sync', {}).get('paired', 0)}, "
+              f"rejected by skew {report.get('sync', {}).get('rejected_skew', 0)}")
+    if "tdcr.recovered" in custom:
+        print("  recovered by `tdcr bag recover`")
+    print(json.dumps({"bag": str(args.path), "messages": meta.message_count, "duration_s": round(duration, 3),
+                      "size_mb": round(size / 1e6, 3), "topics": {k: v[1] for k, v in topics.items()},
+                      "lost_messages": report.get("lost_messages"), "recovered": "tdcr.recovered" in custom}))
+    return 0
+
+
+def _recover(args) -> int:
+    from tdcr.acquisition.qa import summarise, write_qa
+    from tdcr.acquisition.recover import recover
+    from tdcr.description import load_robot
+
+    rep = recover(args.path, force=args.force)
+    span = (rep.last_ns - rep.first_ns) * 1e-9 if rep.messages else 0.0
+    print(f"recovered {rep.messages} messages ({span:.1f} s) into {rep.path}; reading stopped at: {rep.stopped_at}; "
+          f"damaged original kept as {rep.damaged_copy.name if rep.damaged_copy else '-'}")
+    for topic, n in sorted(rep.per_topic.items()):
+        print(f"  {topic:<24} {n:>8}")
+    try:
+        qa = summarise(rep.path, robot=load_robot(args.robot))
+        write_qa(rep.path, qa)
+        print(f"QA written to {rep.path / 'qa.txt'}")
+    except Exception as err:  # QA is a bonus here; the recovered bag is what matters
+        print(f"(QA not written: {err})")
+    print(json.dumps(rep.as_json()))
+    return 0
+
+
+def _qa(args) -> int:
+    from tdcr.acquisition.qa import summarise, write_qa
+    from tdcr.description import load_robot
+
+    qa = summarise(args.path, robot=load_robot(args.robot))
+    if not args.no_write:
+        write_qa(args.path, qa)
+    print(qa.text())
+    return 0
+
+
+def _record(args) -> int:
+    import time
+
+    from tdcr.nodes.recorder import RecorderNode, spin_guarded
+    from tdcr.paths import bags_dir
+
+    out = args.out or bags_dir()
+    ros_args = ["tdcr", "--ros-args", "-p", f"bag:={args.name}", "-p", f"out_dir:={out}",
+                "-p", f"max_skew:={args.max_skew}"]
+    if args.robot:
+        ros_args += ["-p", f"robot:={args.robot}"]
+    t_end = time.monotonic() + args.duration if args.duration else None
+    print(f"recording into {Path(out) / args.name} (Ctrl-C to stop)", flush=True)
+    return spin_guarded(lambda: [RecorderNode()], argv=ros_args,
+                        until=(lambda: time.monotonic() > t_end) if t_end else None)

@@ -1,0 +1,232 @@
+"""Recorder node: the contract's topics into one rosbag2/MCAP bag, plus the synchronised /tdcr/sync/tension.
+
+Thin: subscriptions are raw (serialized CDR, written to the bag as they arrived); only tension and
+mocap messages are decoded, for pairing and drop detection, by `tdcr.acquisition.recording`. One bag
+per session: bags/<name>/ (docs/acquisition.md); trials inside it are marked by /tdcr/trial/event.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from datetime import datetime
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+from tdcr.acquisition import bagio
+from tdcr.acquisition.recording import Recording, TopicSpec
+from tdcr.acquisition.sync import frame_valid
+from tdcr.description import load_robot
+from tdcr.errors import TdcrError
+from tdcr.nodes.common import DIAGNOSTICS_QOS, EVENT_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, now_s
+from tdcr.paths import bags_dir
+
+_ROS_TYPES = {bagio.JOINT_STATE: JointState, bagio.POSE_ARRAY: PoseArray, bagio.STRING: String,
+              bagio.DIAGNOSTIC_ARRAY: DiagnosticArray, bagio.MARKER_ARRAY: MarkerArray}
+
+
+def default_name() -> str:
+    return datetime.now().strftime("session-%Y%m%d-%H%M%S")
+
+
+class RecorderNode(Node):
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("tdcr_recorder", **node_kwargs)
+        self.robot = load_robot(declare(self, "robot", "") or None)
+        declare(self, "rig", "sim")
+        name = declare(self, "bag", "") or default_name()             # bags/<bag>/
+        out_dir = declare(self, "out_dir", "") or str(bags_dir())
+        max_skew = float(declare(self, "max_skew", 0.005))          # s, see tdcr.acquisition.sync
+        flush_period = float(declare(self, "flush_period", 0.5))    # s, bounds the loss on SIGKILL
+        self.write_qa = bool(declare(self, "qa", True))
+        t = self.robot.topics
+        self._names = list(self.robot.tendon_names)
+        sensor = dict(reliable=True, depth=SENSOR_QOS.depth)
+        specs = [  # (spec, ROS QoS of the subscription)
+            (TopicSpec(t.tension, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
+            (TopicSpec(t.motor_state, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
+            (TopicSpec(t.motor_command, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
+            (TopicSpec(t.mocap_tips, bagio.POSE_ARRAY, **sensor), SENSOR_QOS),
+            (TopicSpec(t.sync_tension, bagio.JOINT_STATE, **sensor), None),   # we make it
+            (TopicSpec(t.estimate_tips, bagio.POSE_ARRAY, **sensor), SENSOR_QOS),
+            (TopicSpec(t.estimate_markers, bagio.MARKER_ARRAY, reliable=True, depth=10), SENSOR_QOS),
+            (TopicSpec(t.trial_event, bagio.STRING, transient_local=True, depth=EVENT_QOS.depth), EVENT_QOS),
+            (TopicSpec(t.diagnostics, bagio.DIAGNOSTIC_ARRAY, depth=DIAGNOSTICS_QOS.depth), DIAGNOSTICS_QOS),
+        ]
+        path = f"{out_dir.rstrip('/')}/{name}"
+        self.rec = Recording(self.robot, path, [s for s, _ in specs], max_skew=max_skew, flush_period=flush_period)
+        self._closed = False
+        self._error_logged = False
+        self._lock = threading.Lock()   # close() vs a callback still running in a multi-threaded executor
+        group = MutuallyExclusiveCallbackGroup()   # the core is single-threaded
+        self.sync_pub = self.create_publisher(JointState, t.sync_tension, SENSOR_QOS, callback_group=group)
+        handlers = {t.tension: self._on_tension, t.mocap_tips: self._on_tips, t.diagnostics: self._on_diag}
+        for spec, ros_qos in specs:
+            if ros_qos is None:
+                continue
+            cb = handlers.get(spec.topic, self._plain(spec.topic))
+            self.create_subscription(_ROS_TYPES[spec.msgtype], spec.topic, cb, ros_qos, raw=True,
+                                     callback_group=group)
+        self.diagnostics = DiagnosticsPublisher(self, self.rec.health, topic=t.diagnostics, hardware_id="recorder")
+        self.create_timer(min(0.25, flush_period / 2), self._tick, callback_group=group)
+        self.get_logger().info(f"recording into {path}")
+
+    # Subscriptions: write what arrived (raw CDR), decode only what pairing needs.
+    def _log_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _plain(self, topic: str):
+        def cb(raw: bytes) -> None:
+            with self._lock:
+                if not self._closed:
+                    self.rec.record(topic, self._log_ns(), raw)
+                    self._check_error()
+        return cb
+
+    def _on_tension(self, raw: bytes) -> None:
+        with self._lock:
+            if not self._closed:
+                self._on_tension_locked(raw)
+
+    def _on_tension_locked(self, raw: bytes) -> None:
+        self.rec.record(self.robot.topics.tension, self._log_ns(), raw)
+        msg = deserialize_message(raw, JointState)
+        try:
+            tens = np.array([msg.effort[msg.name.index(n)] for n in self._names])
+        except (ValueError, IndexError):
+            return  # names the robot does not have: recorded, but not paired (the load-cell node is wrong)
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        self._publish(self.rec.on_tension(stamp, tens))
+
+    def _on_tips(self, raw: bytes) -> None:
+        with self._lock:
+            if not self._closed:
+                self._on_tips_locked(raw)
+
+    def _on_tips_locked(self, raw: bytes) -> None:
+        self.rec.record(self.robot.topics.mocap_tips, self._log_ns(), raw)
+        msg = deserialize_message(raw, PoseArray)
+        st = msg.header.stamp
+        stamp_ns = st.sec * 1_000_000_000 + st.nanosec
+        valid = frame_valid(msg)
+        pts = [np.array([p.position.x, p.position.y, p.position.z]) for p in msg.poses[:2]]
+        if len(pts) < 2:
+            pts = [np.full(3, np.nan)] * 2
+        self._publish(self.rec.on_tips(stamp_ns * 1e-9, pts[0], pts[1], valid=valid, stamp_ns=stamp_ns))
+
+    def _on_diag(self, raw: bytes) -> None:
+        with self._lock:
+            if not self._closed:
+                self._on_diag_locked(raw)
+
+    def _on_diag_locked(self, raw: bytes) -> None:
+        self.rec.record(self.robot.topics.diagnostics, self._log_ns(), raw)
+        msg = deserialize_message(raw, DiagnosticArray)
+        self.rec.on_diagnostics([(s.name, {kv.key: kv.value for kv in s.values}) for s in msg.status])
+
+    def _publish(self, pairs) -> None:
+        for pair in pairs:
+            msg = JointState()
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(pair.stamp_ns, 1_000_000_000)
+            msg.name = self._names
+            msg.effort = [float(v) for v in pair.tensions]
+            self.sync_pub.publish(msg)
+            self.rec.record(self.robot.topics.sync_tension, self._log_ns(), serialize_message(msg))
+        self._check_error()
+
+    def _tick(self) -> None:
+        with self._lock:
+            if not self._closed:
+                self._publish(self.rec.tick(now_s(self)))
+
+    def _check_error(self) -> None:
+        if self.rec.writer.failed and not self._error_logged:
+            self._error_logged = True
+            self.get_logger().error(self.rec.writer.error or "bag write failed")
+            self.diagnostics.check_change()
+
+    def close(self) -> None:
+        """Close the bag (summary + metadata.yaml), then the QA summary beside it, printed."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        try:
+            report = self.rec.close()
+        except TdcrError as err:
+            print(f"recorder: error: {err}", file=sys.stderr, flush=True)
+            return
+        lost = report["lost_messages"]
+        print(f"recorder: closed {self.rec.path} ({sum(report['written'].values())} messages, {lost} lost)",
+              flush=True)
+        if self.write_qa:
+            from tdcr.acquisition.qa import summarise, write_qa
+            try:
+                qa = summarise(self.rec.path, robot=self.robot)
+                write_qa(self.rec.path, qa)
+                print(qa.text(), flush=True)
+            except TdcrError as err:
+                print(f"recorder: QA failed: {err}", file=sys.stderr, flush=True)
+
+
+def spin_guarded(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
+                 finish: Callable[[Executor, Sequence[Node]], None] | None = None,
+                 until: Callable[[], bool] | None = None,
+                 executor_hook: Callable[[Executor], None] | None = None) -> int:
+    """Spin until SIGINT/SIGTERM (or `until()`), then `finish`, then close every node.
+
+    Unlike tdcr.nodes.runner.run, a signal only sets a flag: a KeyboardInterrupt raised in the middle
+    of a callback could cut a record being written into the bag's chunk in half.
+    """
+    rclpy.init(args=list(argv) if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+    nodes: Sequence[Node] = ()
+    if executor_hook is not None:
+        executor_hook(executor)
+    try:
+        nodes = build()
+        for n in nodes:
+            executor.add_node(n)
+        while not stop.is_set() and rclpy.ok() and not (until is not None and until()):
+            executor.spin_once(timeout_sec=0.1)
+        if finish is not None:
+            finish(executor, nodes)
+    finally:
+        for n in nodes:
+            close = getattr(n, "close", None)
+            if close is not None:
+                close()
+            n.destroy_node()
+        executor.shutdown(timeout_sec=1.0)
+        if rclpy.ok():
+            rclpy.shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+def main(argv=None) -> int:
+    try:
+        return spin_guarded(lambda: [RecorderNode()], argv=argv)
+    except TdcrError as err:
+        print(f"recorder: error: {err}", file=sys.stderr, flush=True)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

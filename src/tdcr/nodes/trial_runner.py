@@ -1,0 +1,143 @@
+"""Trial runner node: plays C/S trials as tension targets on /tdcr/motor/command, marks /tdcr/trial/event.
+
+Thin: `tdcr.acquisition.runner.TrialSequencer` decides targets and phases; this node ticks it at the
+mocap rate, publishes, and on stop (Ctrl-C, SIGTERM, end) commands the release tension. Run alone
+(`python -m tdcr.nodes.trial_runner --ros-args -p campaign:=demo`) or from `tdcr trial run`, which
+composes it with the recorder in one process.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from tdcr.acquisition.runner import Step, TrialSequencer, event_json, select_trials
+from tdcr.description import load_robot
+from tdcr.errors import ConfigError, TdcrError
+from tdcr.interfaces import TrialEvent
+from tdcr.nodes.common import EVENT_QOS, SENSOR_QOS, declare, joint_state, now_s
+from tdcr.trials import TrialSpec, load_campaign
+
+
+class TrialRunnerNode(Node):
+    def __init__(self, *, trials: list[TrialSpec] | None = None, on_event: Callable[[TrialEvent], None] | None = None,
+                 **node_kwargs) -> None:
+        super().__init__("tdcr_trial_runner", **node_kwargs)
+        self.robot = load_robot(declare(self, "robot", "") or None)
+        declare(self, "rig", "sim")
+        campaign_name = declare(self, "campaign", "demo")
+        payload = float(declare(self, "payload_g", -1.0))          # < 0: the campaign's own payloads
+        ids = [i for i in declare(self, "trials", "").split(",") if i]
+        settle_s = float(declare(self, "settle_s", 1.0))
+        release = float(declare(self, "release_tension", -1.0))    # N, < 0: the first trial's pretension
+        self.enable_timeout = float(declare(self, "enable_timeout", 3.0))   # s to wait for /tdcr/motor/enable
+        self.wait_driver = float(declare(self, "wait_driver", 5.0))         # s to wait for a command subscriber
+        if trials is None:
+            campaign = load_campaign(campaign_name)
+            trials = select_trials(campaign, payload_g=payload if payload >= 0 else None, ids=ids or None)
+        self.seq = TrialSequencer(self.robot, trials, campaign=campaign_name, settle_s=settle_s,
+                                  release_tension=release if release >= 0 else None)
+        t = self.robot.topics
+        self._names = list(self.robot.tendon_names)
+        self.cmd_pub = self.create_publisher(JointState, t.motor_command, SENSOR_QOS)
+        self.event_pub = self.create_publisher(String, t.trial_event, EVENT_QOS)
+        self._enable = self.create_client(Trigger, "/tdcr/motor/enable")
+        self._on_event = on_event
+        self.started = False
+        self.released = False
+        self._timer = None
+
+    # -- bring-up ------------------------------------------------------------------------------
+    def start(self, executor) -> None:
+        """Wait for the motor driver, enable the drives (if the service exists), start the clock."""
+        deadline = time.monotonic() + self.wait_driver
+        while self.cmd_pub.get_subscription_count() == 0:
+            if time.monotonic() > deadline:
+                raise TdcrError(f"no motor driver subscribes to {self.robot.topics.motor_command} after "
+                                f"{self.wait_driver:.0f} s: is the rig up (`tdcr up`)?")
+            executor.spin_once(timeout_sec=0.05)
+        if self._enable.wait_for_service(timeout_sec=self.enable_timeout):
+            fut = self._enable.call_async(Trigger.Request())
+            end = time.monotonic() + self.enable_timeout
+            while not fut.done() and time.monotonic() < end:
+                executor.spin_once(timeout_sec=0.05)
+            res = fut.result() if fut.done() else None
+            if res is None or not res.success:
+                raise TdcrError(f"enabling the drives failed: {res.message if res else 'no answer'}; "
+                                f"see /diagnostics, then `tdcr can recover`")
+        else:
+            self.get_logger().warn("no /tdcr/motor/enable service: assuming the drives are enabled")
+        self.started = True
+        self._timer = self.create_timer(1.0 / self.robot.mocap.rate, self._tick)
+
+    @property
+    def done(self) -> bool:
+        return self.seq.done
+
+    def _tick(self) -> None:
+        if not self.seq.done:
+            self._apply(self.seq.step(now_s(self)))
+
+    def _apply(self, step: Step) -> None:
+        stamp = now_s(self)
+        for ev in step.events:   # events first: a phase is marked before its first target goes out
+            self.event_pub.publish(String(data=event_json(ev, stamp)))
+            if self._on_event is not None:
+                self._on_event(ev)
+        if step.command is not None:
+            self.cmd_pub.publish(joint_state(stamp, self._names, effort=step.command))
+        if step.done and self._timer is not None:
+            self._timer.cancel()
+            self.released = True
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Abort (if running) and release every tendon; safe to call more than once."""
+        if self.released and self.seq.done:
+            return
+        self._apply(self.seq.abort(reason))
+        self.released = True
+
+    def close(self) -> None:
+        if self.started and not self.released:
+            self.stop("shutdown")
+
+
+def main(argv=None) -> int:
+    from tdcr.nodes.recorder import spin_guarded
+
+    holder: list[TrialRunnerNode] = []
+
+    def build():
+        holder.append(TrialRunnerNode())
+        return holder
+
+    def finish(executor, _nodes):
+        node = holder[0]
+        if not node.done:
+            node.stop("interrupted")
+        end = time.monotonic() + 0.5       # let the release command and the last events go out
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+
+    def until() -> bool:
+        node = holder[0]
+        if not node.started:
+            node.start(executor_ref[0])
+        return node.done
+
+    executor_ref: list = []
+    try:
+        return spin_guarded(build, argv=argv, finish=finish, until=until, executor_hook=executor_ref.append)
+    except (TdcrError, ConfigError) as err:
+        print(f"trial_runner: error: {err}", file=sys.stderr, flush=True)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
