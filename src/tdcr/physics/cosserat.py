@@ -20,7 +20,8 @@ body-frame form of (1), K u = R^T H - sum_i tau_i r_i x w_i / |w_i|, gives
     EI u_x = h_x - sum tau_i r_iy c_i/|w_i|,   EI u_y = h_y + sum tau_i r_ix c_i/|w_i|,
     (GJ + sum tau_i |r_i|^2/|w_i|) u_z = h_z,       c_i = 1 + u_x r_iy - u_y r_ix.     (3)
 
-(3) is solved pointwise (a fixed point that converges in two passes: c_i/|w_i| only depends on u_z).
+(3) is solved pointwise: c_i/|w_i| = 1/sqrt(1 + (u_z |r_i| / c_i)^2) is 1 to within 1e-9 unless the rod
+twists, so a first pass takes it as 1 and a second, exact pass runs only when |u_z r_i| > 4e-5.
 Because u comes from the moment algebraically, a varying EI(s) enters exactly, with no K'(s) term
 to drop and no jump condition at a diameter step. Unknowns: H(0) (3); residual: H(L) - M_tip.
 """
@@ -40,18 +41,36 @@ STATUS_INVALID = 2      # the integration left the physical region (see C_MIN) o
 STATUS_STALLED = 3      # the line search could not reduce the residual
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, inline="always")
 def _rhs(y, ei, gj, w, g, ftip, tau, rx, ry, dy):
     """dy/ds for y = [p (3), R row-major (9), H (3)]; returns False if the state is non-physical."""
     hx = y[3] * y[12] + y[6] * y[13] + y[9] * y[14]      # h = R^T H (body frame)
     hy = y[4] * y[12] + y[7] * y[13] + y[10] * y[14]
     hz = y[5] * y[12] + y[8] * y[13] + y[11] * y[14]
     nt = tau.shape[0]
-    ux = 0.0
-    uy = 0.0
-    uz = 0.0
+    # Pass 1: c_i / |w_i| = 1 (exact when u_z = 0): bending needs no square root.
+    sx = 0.0
+    sy = 0.0
+    for i in range(nt):
+        sx += tau[i] * ry[i]
+        sy += tau[i] * rx[i]
+    ux = (hx - sx) / ei
+    uy = (hy + sy) / ei
     ok = True
-    for it in range(3):
+    sz = 0.0
+    rmax2 = 0.0
+    for i in range(nt):
+        if tau[i] == 0.0:
+            continue
+        c = 1.0 + ux * ry[i] - uy * rx[i]
+        if c < C_MIN:
+            ok = False
+        r2 = rx[i] * rx[i] + ry[i] * ry[i]
+        rmax2 = max(rmax2, r2)
+        sz += tau[i] * r2 / c
+    uz = hz / (gj + sz)
+    # Pass 2, only when torsion makes c_i/|w_i| differ from 1 by more than ~1e-9 (|u_z r| > 4e-5).
+    if uz * uz * rmax2 > 1.6e-9:
         sx = 0.0
         sy = 0.0
         sz = 0.0
@@ -59,8 +78,6 @@ def _rhs(y, ei, gj, w, g, ftip, tau, rx, ry, dy):
             if tau[i] == 0.0:
                 continue
             c = 1.0 + ux * ry[i] - uy * rx[i]
-            if it > 0 and c < C_MIN:
-                ok = False
             r2 = rx[i] * rx[i] + ry[i] * ry[i]
             wn = np.sqrt(uz * uz * r2 + c * c)
             sx += tau[i] * ry[i] * c / wn
@@ -147,22 +164,46 @@ def _store(y, k, pos, rot, hmom):
 
 
 @njit(cache=True)
-def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry,
-          pos, rot, hmom):
-    """Damped Newton on H(0) so that H(L) = mtip. Returns (H(0), |residual|, iterations, status).
+def _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry):
+    """Forward-difference Jacobian of H(L) w.r.t. H(0) into jac; False if an integration failed."""
+    dummy_p = np.empty((1, 3))
+    dummy_r = np.empty((1, 3, 3))
+    for c in range(3):
+        xp = x.copy()
+        xp[c] += fd_step
+        hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False, dummy_p, dummy_r, dummy_p)
+        sign = 1.0
+        if not okp:
+            xp[c] = x[c] - fd_step
+            sign = -1.0
+            hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
+                                dummy_p, dummy_r, dummy_p)
+            if not okp:
+                return False
+        for r in range(3):
+            jac[r, c] = sign * (hp[r] - hl[r]) / fd_step
+    return True
 
-    The Jacobian is a forward finite difference (3 extra integrations); the step is halved until the
-    residual norm decreases. On return with STATUS_OK the recorded poses belong to the solution.
+
+@njit(cache=True)
+def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry,
+          pos, rot, hmom, jac, jac_valid):
+    """Damped quasi-Newton on H(0) so that H(L) = mtip. Returns (H(0), |residual|, iterations, status,
+    jac_valid).
+
+    `jac` (3, 3) carries the Jacobian of H(L) w.r.t. H(0) between calls (warm start): it is refreshed
+    by forward differences (3 integrations) when missing or when its step fails, and updated by
+    Broyden's rank-one formula after every accepted step. A fresh-Jacobian step is halved until the
+    residual norm decreases. With STATUS_OK the recorded poses (pos, rot, hmom) are the solution's.
     """
     x = h0.copy()
     dummy_p = np.empty((1, 3))
     dummy_r = np.empty((1, 3, 3))
     hl, ok = integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False, dummy_p, dummy_r, dummy_p)
     if not ok:
-        return x, np.inf, 0, STATUS_INVALID
+        return x, np.inf, 0, STATUS_INVALID, False
     res = hl - mtip
     norm = np.sqrt(np.sum(res * res))
-    jac = np.empty((3, 3))
     it = 0
     status = STATUS_MAX_ITER
     while it < max_iter:
@@ -170,26 +211,16 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
             status = STATUS_OK
             break
         it += 1
-        for c in range(3):
-            xp = x.copy()
-            xp[c] += fd_step
-            hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
-                                dummy_p, dummy_r, dummy_p)
-            if not okp:
-                xp[c] = x[c] - fd_step
-                hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
-                                    dummy_p, dummy_r, dummy_p)
-                if not okp:
-                    return x, norm, it, STATUS_INVALID
-                for r in range(3):
-                    jac[r, c] = (hl[r] - hp[r]) / fd_step
-            else:
-                for r in range(3):
-                    jac[r, c] = (hp[r] - hl[r]) / fd_step
+        fresh = False
+        if not jac_valid:
+            if not _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry):
+                return x, norm, it, STATUS_INVALID, False
+            jac_valid = True
+            fresh = True
         dx = np.linalg.solve(jac, -res)
         alpha = 1.0
         improved = False
-        for _ in range(12):
+        for _ in range(12 if fresh else 1):
             xt = x + alpha * dx
             ht, okt = integrate(xt, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
                                 dummy_p, dummy_r, dummy_p)
@@ -197,6 +228,15 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
                 rt = ht - mtip
                 nt = np.sqrt(np.sum(rt * rt))
                 if nt < norm or nt <= tol:
+                    # Broyden: jac += (dr - jac dx) dx^T / (dx . dx)
+                    step = xt - x
+                    dr = rt - res
+                    den = np.sum(step * step)
+                    if den > 0.0:
+                        corr = dr - jac @ step
+                        for r in range(3):
+                            for c in range(3):
+                                jac[r, c] += corr[r] * step[c] / den
                     x = xt
                     hl = ht
                     res = rt
@@ -205,10 +245,12 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
                     break
             alpha *= 0.5
         if not improved:
-            status = STATUS_STALLED
-            break
+            if fresh:
+                status = STATUS_STALLED
+                break
+            jac_valid = False
     if norm <= tol:
         status = STATUS_OK
     if status == STATUS_OK:
         integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, True, pos, rot, hmom)
-    return x, norm, it, status
+    return x, norm, it, status, jac_valid

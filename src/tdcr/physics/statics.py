@@ -69,6 +69,9 @@ class StaticModel:
         self._rot = np.zeros((k, 3, 3))
         self._hm = np.zeros((k, 3))
         self._r = np.hypot(g.rx, g.ry)
+        self._jac = np.eye(3)            # shooting Jacobian, reused across solves (warm start)
+        self._jac_valid = False
+        self.last_status = cosserat.STATUS_OK
 
     @property
     def n_sub(self) -> int:
@@ -116,9 +119,10 @@ class StaticModel:
     def _shoot(self, h0, tau_sub, ftip, mtip, tol) -> Shape | None:
         g = self.grid
         fd = 1e-6 * max((tol - ATOL) / RTOL, 1e-4)     # finite-difference step ~1e-6 of the load scale
-        x, res, it, status = cosserat.shoot(
+        x, res, it, status, jac_ok = cosserat.shoot(
             h0, mtip, tol, self.max_iter, fd, g.hs, g.ei3, g.gj3, g.w3, g.gravity, ftip,
-            self._tau_steps(tau_sub), g.rx, g.ry, self._pos, self._rot, self._hm)
+            self._tau_steps(tau_sub), g.rx, g.ry, self._pos, self._rot, self._hm, self._jac, self._jac_valid)
+        self._jac_valid = bool(jac_ok) and np.isfinite(self._jac).all()
         self.last_status = int(status)
         if status != cosserat.STATUS_OK:
             return None
