@@ -1,0 +1,119 @@
+"""Map Motive's host-clock stamps (ticks) to the local clock: Cristian's algorithm on NatNet echo requests.
+
+The NatNet SDK's own client does the same (`SecondsSinceHostTimestamp` relies on "clock synchronization
+with the server using Cristian's algorithm", SampleClient.cpp): the client sends NAT_ECHOREQUEST with its
+send time t0, Motive answers with its host clock `h` at reception, the client receives at t1. Then
+local(h) ~ (t0 + t1) / 2 with an error of at most (t1 - t0) / 2; of recent exchanges the one with the
+smallest round trip is the best estimate. Without echo answers (an old server), the frame's own latency
+fields give the fallback: local(mid-exposure) = arrival - (transmit - mid-exposure) / frequency.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+from tdcr.mocap.protocol import FrameSuffix
+
+
+@dataclass(frozen=True)
+class EchoSample:
+    sent: float          # s, local clock when the request left
+    received: float      # s, local clock when the answer arrived
+    server_ticks: int    # host clock when Motive saw the request
+
+    @property
+    def round_trip(self) -> float:
+        return self.received - self.sent
+
+
+class ClockSync:
+    """Offset between Motive's host clock and the local clock, from the best of the recent echo samples."""
+
+    def __init__(self, *, window: int = 32, max_round_trip: float = 0.05) -> None:
+        self._samples: deque[EchoSample] = deque(maxlen=window)  # ~16 s at the client's 2 Hz echo rate
+        self._max_rtt = max_round_trip     # s; slower answers say more about queueing than about clocks
+        self.frequency: float | None = None
+        self.rejected = 0
+
+    def reset(self, frequency: float | None) -> None:
+        """A (re)connected server: its clock frequency, and no samples (its clock may have restarted)."""
+        self._samples.clear()
+        self.frequency = float(frequency) if frequency else None
+
+    def add(self, sample: EchoSample) -> None:
+        if sample.round_trip < 0 or sample.round_trip > self._max_rtt:
+            self.rejected += 1
+            return
+        self._samples.append(sample)
+
+    @property
+    def synchronised(self) -> bool:
+        return self.frequency is not None and bool(self._samples)
+
+    def _best(self) -> EchoSample | None:
+        return min(self._samples, key=lambda s: s.round_trip) if self._samples else None
+
+    @property
+    def uncertainty(self) -> float | None:
+        """s, half the best round trip: the bound on the offset error."""
+        best = self._best()
+        return None if best is None else best.round_trip / 2
+
+    @property
+    def offset(self) -> float | None:
+        """s: local = ticks / frequency + offset."""
+        best = self._best()
+        if best is None or self.frequency is None:
+            return None
+        return (best.sent + best.received) / 2 - best.server_ticks / self.frequency
+
+    def to_local(self, ticks: int) -> float | None:
+        off = self.offset
+        if off is None or self.frequency is None:
+            return None
+        return ticks / self.frequency + off
+
+
+class StampMapper:
+    """The local-clock time of a frame's mid-exposure, and how it was obtained."""
+
+    SYNC = "echo clock sync"
+    LATENCY = "latency fields"
+    ARRIVAL = "arrival time"
+
+    def __init__(self, sync: ClockSync, *, received_to_exposure: float, tolerance: float = 0.002) -> None:
+        self.sync = sync
+        # s, subtracted from "camera data received" when the cameras do not report mid-exposure (0), as
+        # Motive does for cameras without system-latency support (SampleClient.cpp bSystemLatencyAvailable).
+        self.received_to_exposure = received_to_exposure
+        self.tolerance = tolerance        # s a mapped stamp may lie after the arrival (clock-sync error)
+        self.counts = {self.SYNC: 0, self.LATENCY: 0, self.ARRIVAL: 0}
+
+    def exposure_ticks(self, suffix: FrameSuffix) -> tuple[int, float]:
+        """(ticks, seconds to subtract) of the exposure: mid-exposure if reported, else data received."""
+        if suffix.mid_exposure_ticks:
+            return suffix.mid_exposure_ticks, 0.0
+        return suffix.data_received_ticks, self.received_to_exposure
+
+    def map(self, suffix: FrameSuffix, arrival: float) -> tuple[float, str]:
+        freq = self.sync.frequency
+        ticks, minus = self.exposure_ticks(suffix)
+        if freq is None or ticks == 0:
+            self.counts[self.ARRIVAL] += 1
+            return arrival, self.ARRIVAL
+        synced = self.sync.to_local(ticks)
+        if synced is not None:
+            synced -= minus
+            # A stamp after the arrival, or older than a second, means the clocks jumped (e.g. Motive's PC
+            # rebooted): fall back until new echo samples arrive.
+            if arrival - 1.0 < synced <= arrival + self.tolerance:
+                self.counts[self.SYNC] += 1
+                return min(synced, arrival), self.SYNC
+        if suffix.transmit_ticks >= ticks:
+            age = (suffix.transmit_ticks - ticks) / freq + minus
+            if age < 1.0:
+                self.counts[self.LATENCY] += 1
+                return arrival - age, self.LATENCY
+        self.counts[self.ARRIVAL] += 1
+        return arrival, self.ARRIVAL

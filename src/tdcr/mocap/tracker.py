@@ -1,0 +1,149 @@
+"""Rigid bodies of a Motive frame -> the robot's [proximal, distal] tips in tdcr_base, with validity and drops.
+
+Policy (docs/mocap.md): Motive keeps streaming an occluded rigid body's last pose and only clears its
+tracking-valid flag, so a frame whose proximal or distal body is not tracking-valid (or absent) is NOT
+published at all: /tdcr/mocap/tips carries measured tips only, and the recorder's synchronised pairs
+(one per tips message) never contain a stale pose. Such frames are counted per body and reported on
+/diagnostics. Frame-number gaps count as dropped frames, repeats as duplicates, slightly older numbers
+as out-of-order (not published, stamps stay monotonic), and a counter reset as a stream restart.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import Counter, deque
+
+import numpy as np
+
+from tdcr.description import RobotDescription
+from tdcr.health import RateMeter
+from tdcr.interfaces import Health, TipPair
+from tdcr.mocap.protocol import MocapFrame, ModelDefinitions
+
+TIPS = ("proximal", "distal")
+MAX_REORDER = 3          # frames: a number this much lower than the last one is a late datagram, not a restart
+
+
+class TipTracker:
+    """Turns decoded frames into TipPairs; counts everything that keeps a frame from being published."""
+
+    def __init__(self, robot: RobotDescription, *, occlusion_warn_fraction: float = 0.05) -> None:
+        bodies = robot.mocap.rigid_bodies
+        self.names = (bodies.proximal.name, bodies.distal.name)
+        self.configured_ids = (bodies.proximal.id, bodies.distal.id)
+        self.ids = self.configured_ids
+        self.transform = robot.mocap.world_to_base
+        self._rotation = self.transform.matrix()
+        self._translation = np.asarray(self.transform.translation)
+        self.rate = robot.mocap.rate
+        # A jump forward by more than this many frames is a restarted counter, not a gap (10 s of frames).
+        self.max_gap = int(10 * self.rate)
+        self.occlusion_warn_fraction = occlusion_warn_fraction
+        self.counts: Counter[str] = Counter()
+        self.last_frame: int | None = None
+        self.last_stamp: float | None = None
+        self.last_valid: tuple[bool, bool] = (True, True)
+        self.model_notes: list[str] = []
+        self._recent: deque[bool] = deque(maxlen=int(2 * self.rate))  # validity over the last ~2 s
+        self.meter = RateMeter(window=2.0)
+
+    def set_models(self, defs: ModelDefinitions) -> None:
+        """Resolve the configured rigid-body names to Motive's streaming ids (the name wins over the id)."""
+        ids, notes = [], []
+        for tip, name, configured in zip(TIPS, self.names, self.configured_ids):
+            found = defs.rigid_body_id(name)
+            if found is None:
+                notes.append(f"{tip} rigid body '{name}' is not in Motive's assets; using streaming id {configured}")
+                ids.append(configured)
+            else:
+                if found != configured:
+                    notes.append(f"{tip} rigid body '{name}' streams as id {found}, the description says "
+                                 f"{configured}: using {found} (fix robot.mocap.rigid_bodies)")
+                ids.append(found)
+        self.ids = (ids[0], ids[1])
+        self.model_notes = notes
+
+    def on_link_lost(self) -> None:
+        """The stream stopped: the next frame starts a new sequence (its gap is the outage, not drops)."""
+        self.last_frame = None
+
+    def _sequence(self, n: int) -> bool:
+        """Frame-number bookkeeping; False if the frame must not be published (repeat or late)."""
+        last = self.last_frame
+        if last is not None:
+            d = n - last
+            if d == 0:
+                self.counts["duplicates"] += 1
+                return False
+            if -MAX_REORDER <= d < 0:
+                self.counts["out_of_order"] += 1
+                return False
+            if d > self.max_gap or d < 0:
+                self.counts["restarts"] += 1
+            elif d > 1:
+                self.counts["dropped"] += d - 1
+        self.last_frame = n
+        return True
+
+    def update(self, frame: MocapFrame, stamp: float) -> TipPair | None:
+        """The tips of a frame, or None if it is not to be published (see the module docstring)."""
+        self.counts["frames"] += 1
+        if not self._sequence(frame.frame_number):
+            return None
+        points, valid = [], []
+        for tip, body_id in zip(TIPS, self.ids):
+            rb = frame.rigid_body(body_id)
+            if rb is None:
+                self.counts[f"{tip}_missing"] += 1
+                valid.append(False)
+                points.append(None)
+                continue
+            if not rb.tracking_valid:
+                self.counts[f"{tip}_occluded"] += 1
+            valid.append(rb.tracking_valid)
+            points.append(rb.position)
+        ok = all(valid)
+        self.last_valid = (valid[0], valid[1])
+        self._recent.append(ok)
+        if not ok:
+            self.counts["invalid_frames"] += 1
+            return None
+        world = np.asarray(points, dtype=float)                      # (2, 3) m, mocap_world
+        base = world @ self._rotation.T + self._translation          # (2, 3) m, tdcr_base
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            self.counts["stamp_regressions"] += 1
+        self.last_stamp = stamp
+        self.counts["published"] += 1
+        self.meter.tick(time.monotonic())
+        return TipPair(stamp=stamp, proximal=base[0], distal=base[1], valid=True, frame=frame.frame_number)
+
+    @property
+    def occlusion_fraction(self) -> float:
+        """Fraction of the recent frames not published because a tip was not tracked."""
+        return 0.0 if not self._recent else 1.0 - sum(self._recent) / len(self._recent)
+
+    def health(self) -> Health:
+        c = self.counts
+        rate = self.meter.rate(time.monotonic())
+        frac = self.occlusion_fraction
+        values = {
+            "rate_hz": f"{rate:.1f}", "published": str(c["published"]), "frames": str(c["frames"]),
+            "invalid_frames": str(c["invalid_frames"]), "occlusion_fraction_2s": f"{frac:.3f}",
+            "dropped_frames": str(c["dropped"]), "duplicates": str(c["duplicates"]),
+            "out_of_order": str(c["out_of_order"]), "restarts": str(c["restarts"]),
+            "stamp_regressions": str(c["stamp_regressions"]),
+            "proximal_id": str(self.ids[0]), "distal_id": str(self.ids[1]),
+        }
+        for tip in TIPS:
+            values[f"{tip}_occluded"] = str(c[f"{tip}_occluded"])
+            values[f"{tip}_missing"] = str(c[f"{tip}_missing"])
+        if c["frames"] == 0:
+            return Health("mocap tips", Health.STALE, "no frames yet", values)
+        lost = [tip for tip, ok in zip(TIPS, self.last_valid) if not ok]
+        if self.model_notes:
+            return Health("mocap tips", Health.WARN, "; ".join(self.model_notes), values)
+        if lost:
+            return Health("mocap tips", Health.WARN, f"{' and '.join(lost)} tip not tracked (occluded)", values)
+        if frac > self.occlusion_warn_fraction:
+            return Health("mocap tips", Health.WARN, f"{100 * frac:.0f}% of recent frames occluded", values)
+        return Health("mocap tips", Health.OK, f"tracking, {rate:.0f} Hz", values)
