@@ -1,0 +1,209 @@
+"""`tdcr train`, `tdcr evaluate`, `tdcr report`: GAANet / MLP / PRBM training and evaluation (paper Sec. IV-V)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+KIND_CHOICES = ("gaanet", "mlp", "gaanet-hysteresis")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train GAANet or the MLP on a tip dataset (paper Sec. IV)")
+    p.add_argument("--data", "-d", required=True, help="dataset .npz (tdcr sim dataset / tdcr dataset build)")
+    p.add_argument("--model", "-m", choices=KIND_CHOICES, default="gaanet")
+    p.add_argument("--out", "-o", help="model file (default models/<model>.pt)")
+    p.add_argument("--split", choices=("random", "trials"), default="random",
+                   help="random: the paper's 80/20 (+10 %% val); trials: leave trials out")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--epochs", type=int, default=200)
+    p.add_argument("--batch-size", type=int, default=28)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--no-attention", action="store_true", help="ablation: GAANet without attention")
+    p.add_argument("--no-constraints", action="store_true", help="ablation: plain MSE (the MLP's default)")
+    p.add_argument("--constraints", action="store_true", help="train the MLP with the geometric loss too")
+    p.add_argument("--history", type=int, default=16, help="past samples seen by gaanet-hysteresis")
+    p.add_argument("--threads", type=int, default=1, help="CPU threads (fixed for reproducibility)")
+    p.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda")
+    p.add_argument("--robot", help="robot description (default config/robot.yaml)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="evaluate a model file on a dataset; ends with one JSON line")
+    e.add_argument("--model", "-m", default=None, help="model file (default models/gaanet.pt) or 'prbm'")
+    e.add_argument("--data", "-d", required=True)
+    e.add_argument("--split", choices=("model", "random", "trials", "all"), default="model",
+                   help="model: the test part of the split the model was trained with; all: every sample")
+    e.add_argument("--seed", type=int, default=None, help="split seed (default: the model's)")
+    e.add_argument("--robot")
+    e.set_defaults(func=_evaluate)
+
+    r = sub.add_parser("report", help="the paper's full protocol: all models, both splits, tables + plots")
+    r.add_argument("--data", "-d", required=True)
+    r.add_argument("--out", "-o", default=None, help="report folder (default models/report)")
+    r.add_argument("--ship", default=None, help="copy the random-split artefacts + model cards here (e.g. models)")
+    r.add_argument("--epochs", type=int, default=200)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--splits", default="random,trials")
+    r.add_argument("--runs", default=None, help="comma list of runs (default: all, see tdcr.learning.protocol.RUNS)")
+    r.add_argument("--no-prbm", action="store_true")
+    r.add_argument("--prbm-maxiter", type=int, default=40)
+    r.add_argument("--threads", type=int, default=1)
+    r.add_argument("--robot")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=_report)
+
+
+def _robot(args: argparse.Namespace):
+    from tdcr.description import load_robot
+    return load_robot(args.robot) if args.robot else load_robot()
+
+
+def _dataset_info(path: str, ds) -> dict:
+    return {"path": str(path), "samples": len(ds), "trials": len(ds.trials), "source": ds.meta.get("source", "?"),
+            "seed": ds.meta.get("seed"), "campaign": ds.meta.get("campaign")}
+
+
+def _train(args: argparse.Namespace) -> int:
+    from tdcr.dataset import load_dataset
+    from tdcr.learning.artifact import load_model, save_artifact
+    from tdcr.learning.data import history_windows, make_split
+    from tdcr.learning.evaluate import summarise
+    from tdcr.learning.gaanet import GAANetConfig
+    from tdcr.learning.mlp import MLPConfig
+    from tdcr.learning.train import TrainConfig, train_model
+    from tdcr.paths import models_dir
+
+    robot = _robot(args)
+    ds = load_dataset(args.data)
+    split = make_split(ds, args.split, seed=args.seed)
+    if args.model == "mlp":
+        mcfg, constraints = MLPConfig().to_dict(), args.constraints
+    else:
+        mcfg = GAANetConfig(attention=not args.no_attention,
+                            history=args.history if args.model == "gaanet-hysteresis" else 0).to_dict()
+        constraints = not args.no_constraints
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                      constraints=constraints, threads=args.threads, device=args.device)
+    res = train_model(ds, split, robot, kind=args.model, model_config=mcfg, cfg=cfg, progress=not args.quiet)
+    out = Path(args.out) if args.out else models_dir() / f"{args.model.replace('-', '_')}.pt"
+    training = {"split": split.summary(ds), "config": cfg.to_dict(), "best_epoch": res.best_epoch,
+                "best_val_mse": res.best_val_mse, "seconds": res.seconds, "device": res.device,
+                "epochs_run": len(res.history), "dataset": _dataset_info(args.data, ds),
+                "curve": [[h["epoch"], h["train_mse"], h["val_mse"]] for h in res.history]}
+    test = ds.subset(split.test)
+    past = history_windows(ds.tensions, ds.trial_id, ds.time, res.module.cfg.history)[split.test] \
+        if getattr(res.module.cfg, "history", 0) else None
+    save_artifact(out, kind=args.model, config=mcfg, module=res.module, normaliser=res.normaliser,
+                  tendon_names=robot.tendon_names, robot=robot, training=training)
+    metrics = summarise(load_model(out, robot=robot).predict(test.tensions, past=past), test, robot)
+    save_artifact(out, kind=args.model, config=mcfg, module=res.module, normaliser=res.normaliser,
+                  tendon_names=robot.tendon_names, robot=robot, training=training,
+                  metrics={args.split: {"test": metrics}})
+    a = metrics["all"]
+    print(f"wrote {out}: {args.model}, {args.split} split, best epoch {res.best_epoch}/{args.epochs}, "
+          f"{res.seconds:.1f} s; test tip error {a['overall']['mean_mm']:.3f} ± {a['overall']['std_mm']:.3f} mm "
+          f"({a['overall']['mean_pct']:.3f} % of {robot.total_length * 1e3:.0f} mm)", file=sys.stderr)
+    print(json.dumps({"model": str(out), "kind": args.model, "split": args.split, "seed": args.seed,
+                      "epochs": args.epochs, "train_seconds": round(res.seconds, 2), "best_epoch": res.best_epoch,
+                      "test_mean_mm": a["overall"]["mean_mm"], "test_std_mm": a["overall"]["std_mm"],
+                      "test_mean_pct": a["overall"]["mean_pct"], "proximal_mean_mm": a["proximal"]["mean_mm"],
+                      "distal_mean_mm": a["distal"]["mean_mm"]}))
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from tdcr.dataset import load_dataset
+    from tdcr.errors import ModelError
+    from tdcr.learning.artifact import load_model
+    from tdcr.learning.data import history_windows, make_split
+    from tdcr.learning.evaluate import summarise, time_per_prediction
+
+    robot = _robot(args)
+    ds = load_dataset(args.data)
+    model = load_model(args.model, robot=robot)
+    if ds.tendon_names != model.tendon_names:
+        raise ModelError(f"dataset tendons {ds.tendon_names} differ from the model's {model.tendon_names}")
+    split_name = args.split
+    seed = args.seed
+    if split_name == "model":
+        split_name = model.training.get("split", {}).get("name", "random")
+        seed = model.training.get("split", {}).get("seed", 0) if seed is None else seed
+    if split_name == "all":
+        idx = np.arange(len(ds))
+    else:
+        idx = make_split(ds, split_name, seed=seed or 0).test
+    past = history_windows(ds.tensions, ds.trial_id, ds.time, model.history)[idx] if model.history else None
+    test = ds.subset(idx)
+    metrics = summarise(model.predict(test.tensions, past=past), test, robot)
+    one = test.tensions[:1]
+    one_past = np.repeat(one[:, None], model.history, 1) if model.history else None
+    t = time_per_prediction(lambda x: model.predict(x, past=one_past), one)
+    a = metrics["all"]
+    for group in ("no_payload", "payload", "all"):
+        g = metrics[group]
+        if g["overall"].get("n", 0):
+            print(f"{group:>10}: PS {g['proximal']['mean_mm']:.3f} mm ({g['proximal']['mean_pct']:.3f} %), "
+                  f"DS {g['distal']['mean_mm']:.3f} mm ({g['distal']['mean_pct']:.3f} %), overall "
+                  f"{g['overall']['mean_mm']:.3f} ± {g['overall']['std_mm']:.3f} mm", file=sys.stderr)
+    print(json.dumps({"model": str(model.path), "kind": model.kind, "data": str(args.data), "split": split_name,
+                      "seed": seed, "samples": len(idx), "mean_mm": a["overall"]["mean_mm"],
+                      "std_mm": a["overall"]["std_mm"], "mean_pct": a["overall"]["mean_pct"],
+                      "proximal_mean_mm": a["proximal"]["mean_mm"], "distal_mean_mm": a["distal"]["mean_mm"],
+                      "proximal_mean_pct": a["proximal"]["mean_pct"], "distal_mean_pct": a["distal"]["mean_pct"],
+                      "ms_per_prediction": t * 1e3}))
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    import shutil
+
+    from tdcr.dataset import load_dataset
+    from tdcr.learning.protocol import RUNS, SHIPPED, ProtocolConfig, run_protocol
+    from tdcr.learning.report import model_card, write_report
+    from tdcr.learning.train import TrainConfig
+    from tdcr.paths import models_dir
+
+    robot = _robot(args)
+    ds = load_dataset(args.data)
+    out = Path(args.out) if args.out else models_dir() / "report"
+    runs = tuple(args.runs.split(",")) if args.runs else tuple(RUNS)
+    bad = [r for r in runs if r not in RUNS]
+    if bad:
+        from tdcr.errors import ModelError
+        raise ModelError(f"unknown runs {bad}; known: {', '.join(RUNS)}")
+    cfg = ProtocolConfig(splits=tuple(args.splits.split(",")), runs=runs, prbm=not args.no_prbm,
+                         prbm_maxiter=args.prbm_maxiter, seed=args.seed,
+                         train=TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads),
+                         artefact_dir=out / "artefacts")
+    info = _dataset_info(args.data, ds)
+    results = run_protocol(ds, robot, cfg, progress=not args.quiet, dataset_info=info)
+    command = "tdcr " + " ".join(sys.argv[1:]) if sys.argv and "tdcr" in sys.argv[0] else "tdcr report"
+    tips = {s: ds.tips[r_split_test(ds, s, args.seed)] for s in results["splits"]}
+    path = write_report(results, out, tips, command=command)
+    if args.ship:
+        ship = Path(args.ship)
+        ship.mkdir(parents=True, exist_ok=True)
+        for name, fname in SHIPPED.items():
+            src = out / "artefacts" / "random" / f"{name}.pt"
+            if src.is_file():
+                shutil.copy2(src, ship / fname)
+                (ship / fname.replace(".pt", ".md")).write_text(model_card(name, results, ship / fname, command=command))
+    summary = {"report": str(path), "seconds": round(results["seconds"], 1)}
+    for s, r in results["splits"].items():
+        for name, m in r["models"].items():
+            a = m["metrics"]["all"]
+            summary[f"{s}.{name}.mean_mm"] = round(a["overall"]["mean_mm"], 4)
+            summary[f"{s}.{name}.mean_pct"] = round(a["overall"]["mean_pct"], 4)
+            summary[f"{s}.{name}.ms_per_prediction"] = round(m["seconds_per_prediction"] * 1e3, 4)
+    print(json.dumps(summary))
+    return 0
+
+
+def r_split_test(ds, name: str, seed: int):
+    from tdcr.learning.data import make_split
+    return make_split(ds, name, seed=seed).test

@@ -1,0 +1,140 @@
+"""The full protocol of the paper's Sec. V on one dataset: every model, both splits, one results dict."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tdcr.dataset import TipDataset
+from tdcr.description import RobotDescription
+from tdcr.learning.artifact import load_model, save_artifact
+from tdcr.learning.data import Split, make_split
+from tdcr.learning.evaluate import improvement, summarise, time_per_prediction
+from tdcr.learning.gaanet import GAANetConfig
+from tdcr.learning.mlp import MLPConfig
+from tdcr.learning.prbm import calibrate
+from tdcr.learning.train import TrainConfig, train_model
+
+# name -> (kind, model config, geometric constraints on?). Ablations: Tables II and III.
+RUNS: dict[str, tuple[str, dict, bool]] = {
+    "gaanet": ("gaanet", GAANetConfig().to_dict(), True),
+    "mlp": ("mlp", MLPConfig().to_dict(), False),
+    "gaanet_no_constraints": ("gaanet", GAANetConfig().to_dict(), False),
+    "gaanet_no_attention": ("gaanet", GAANetConfig(attention=False).to_dict(), True),
+    "gaanet_neither": ("gaanet", GAANetConfig(attention=False).to_dict(), False),
+    "gaanet_hysteresis": ("gaanet-hysteresis", GAANetConfig(history=16).to_dict(), True),
+}
+MAIN = ("prbm", "mlp", "gaanet")
+SHIPPED = {"gaanet": "gaanet.pt", "mlp": "mlp.pt", "gaanet_hysteresis": "gaanet_hysteresis.pt"}
+
+
+@dataclass
+class ProtocolConfig:
+    splits: tuple[str, ...] = ("random", "trials")
+    runs: tuple[str, ...] = tuple(RUNS)
+    prbm: bool = True
+    prbm_samples: int = 24         # Sec. V: "24 randomly selected data points" without payload
+    prbm_maxiter: int = 40
+    seed: int = 0
+    train: TrainConfig = field(default_factory=TrainConfig)
+    artefact_dir: Path | None = None   # where {split}/{run}.pt go (models/ ships the random-split ones)
+
+
+def prbm_samples(ds: TipDataset, split: Split, k: int, seed: int) -> np.ndarray:
+    """k training samples without payload, one per no-payload trial first (as the paper), then at random."""
+    rng = np.random.default_rng(seed)
+    train = split.train[ds.payload_g[split.train] == 0]
+    trials = rng.permutation(np.unique(ds.trial_id[train]))
+    picked = [int(rng.choice(train[ds.trial_id[train] == t])) for t in trials[:k]]
+    rest = np.setdiff1d(train, picked)
+    if len(picked) < k and len(rest):
+        picked += list(rng.choice(rest, size=min(k - len(picked), len(rest)), replace=False))
+    return np.array(sorted(picked), dtype=int)
+
+
+def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: ProtocolConfig, *,
+              progress: bool = True, dataset_info: dict | None = None) -> dict:
+    split = make_split(ds, split_name, seed=cfg.seed)
+    test = ds.subset(split.test)
+    out: dict = {"split": split.summary(ds), "models": {}, "predictions": {}}
+    for name in cfg.runs:
+        kind, mcfg, constraints = RUNS[name]
+        tcfg = TrainConfig(**{**cfg.train.__dict__, "constraints": constraints})
+        res = train_model(ds, split, robot, kind=kind, model_config=mcfg, cfg=tcfg, progress=progress,
+                          desc=f"{split_name}: {name}")
+        path = (cfg.artefact_dir or Path("/tmp")) / split_name / f"{name}.pt"
+        training = {"split": split.summary(ds), "config": tcfg.to_dict(), "best_epoch": res.best_epoch,
+                    "best_val_mse": res.best_val_mse, "seconds": res.seconds, "device": res.device,
+                    "epochs_run": len(res.history), "dataset": dataset_info or {},
+                    "curve": [[h["epoch"], h["train_mse"], h["val_mse"]] for h in res.history]}
+        save_artifact(path, kind=kind, config=mcfg, module=res.module, normaliser=res.normaliser,
+                      tendon_names=robot.tendon_names, robot=robot, training=training)
+        model = load_model(path, robot=robot)
+        pred = model.predict(test.tensions, past=_past(ds, split, model.history))
+        metrics = summarise(pred, test, robot)
+        one = test.tensions[:1]
+        t_pred = time_per_prediction(lambda x: model.predict(x, past=_past_one(x, model.history)), one)
+        entry = {"kind": kind, "constraints": constraints, "attention": bool(mcfg.get("attention", False)),
+                 "metrics": metrics, "train_seconds": res.seconds, "best_epoch": res.best_epoch,
+                 "seconds_per_prediction": t_pred, "parameters": int(res.module.n_parameters()),
+                 "artefact": str(path)}
+        # The artefact carries its own metrics (model card, `tdcr evaluate` cross-check).
+        save_artifact(path, kind=kind, config=mcfg, module=model.module, normaliser=res.normaliser,
+                      tendon_names=robot.tendon_names, robot=robot, training=training,
+                      metrics={split_name: {"test": metrics, "seconds_per_prediction": t_pred}})
+        out["models"][name] = entry
+        out["predictions"][name] = pred
+    if cfg.prbm:
+        idx = prbm_samples(ds, split, cfg.prbm_samples, cfg.seed)
+        model, info = calibrate(robot, ds.tensions[idx], ds.tips[idx], seed=cfg.seed, maxiter=cfg.prbm_maxiter,
+                                progress=progress)
+        t0 = time.perf_counter()
+        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
+        seconds = time.perf_counter() - t0
+        t_pred = time_per_prediction(lambda x: model.predict(x), test.tensions[:1], repeats=20, warmup=2)
+        out["models"]["prbm"] = {"kind": "prbm", "metrics": summarise(pred, test, robot), "calibration": info,
+                                 "calibration_samples": idx.tolist(), "test_seconds": seconds,
+                                 "seconds_per_prediction": t_pred}
+        out["predictions"]["prbm"] = pred
+    out["improvement_pct"] = improvements(out["models"])
+    out["payload_g"] = test.payload_g
+    return out
+
+
+def improvements(models: dict) -> dict:
+    """GAANet vs each baseline: overall and per segment, on all test samples (the abstract's figures)."""
+    if "gaanet" not in models:
+        return {}
+    g = models["gaanet"]["metrics"]["all"]
+    out = {}
+    for base in ("mlp", "prbm"):
+        if base in models:
+            b = models[base]["metrics"]["all"]
+            out[base] = {k: improvement(g[k]["mean_mm"], b[k]["mean_mm"]) for k in ("overall", "proximal", "distal")}
+    return out
+
+
+def _past(ds: TipDataset, split: Split, history: int) -> np.ndarray | None:
+    if not history:
+        return None
+    from tdcr.learning.data import history_windows
+    return history_windows(ds.tensions, ds.trial_id, ds.time, history)[split.test]
+
+
+def _past_one(x: np.ndarray, history: int) -> np.ndarray | None:
+    return np.repeat(x[:, None, :], history, axis=1) if history else None
+
+
+def run_protocol(ds: TipDataset, robot: RobotDescription, cfg: ProtocolConfig | None = None, *,
+                 progress: bool = True, dataset_info: dict | None = None) -> dict:
+    cfg = cfg or ProtocolConfig()
+    t0 = time.perf_counter()
+    results = {"splits": {s: run_split(ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
+                          for s in cfg.splits},
+               "dataset": dataset_info or {}, "robot": robot.name, "total_length_m": robot.total_length,
+               "train_config": cfg.train.to_dict(), "seed": cfg.seed}
+    results["seconds"] = time.perf_counter() - t0
+    return results
