@@ -23,6 +23,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from tdcr.errors import BagError
@@ -230,15 +231,32 @@ def open_reader(path: str | Path) -> Any:
     return reader
 
 
+def decode(raw: bytes | memoryview, msgtype: str) -> Any:
+    """Decode CDR bytes with the typestore, accepting trailing bytes.
+
+    rclpy's serialized messages (Fast CDR, as they arrive and as we store them) may end with a few
+    bytes past the last field; CDR readers such as Fast CDR and mcap-ros2 ignore them, rosbags'
+    `deserialize_cdr` refuses them ("CDR message size mismatch"). Same decoder, without that check.
+    """
+    store = typestore()
+    try:
+        return store.deserialize_cdr(raw, msgtype)
+    except SerdeError as err:
+        if "size mismatch" not in str(err):
+            raise BagError(f"cannot decode a {msgtype}: {err}") from err
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+    return func(raw[4:], 0, msgdef.cls, store)[0]
+
+
 def read_messages(path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """(topic, log_time_ns, decoded message) in log-time order, decoded with the rosbags typestore."""
-    store = typestore()
     reader = open_reader(path)
     try:
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         for conn, t, raw in reader.messages(connections=conns):
-            yield conn.topic, t, store.deserialize_cdr(raw, conn.msgtype)
+            yield conn.topic, t, decode(raw, conn.msgtype)
     except ReaderError as err:
         raise BagError(f"cannot read bag {path}: {err}") from err
     finally:
@@ -261,7 +279,7 @@ def bag_topics(path: str | Path) -> dict[str, tuple[str, int]]:
 def custom_data(path: str | Path) -> dict[str, str]:
     reader = open_reader(path)
     try:
-        return dict(reader.metadata.custom or {})
+        return dict(getattr(reader.storage, "metadata").custom or {})
     finally:
         reader.close()
 

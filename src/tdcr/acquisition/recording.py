@@ -35,10 +35,14 @@ class TopicSpec:
     depth: int = 1000
 
 
-# Keys under which upstream nodes report their own drop counts on /diagnostics (load-cell counter
-# gaps, mocap frame-number gaps, invalid frames); the recorder keeps the latest value of each.
+# Keys under which upstream nodes report their own cumulative drop counts on /diagnostics (load-cell
+# counter gaps, mocap frame-number gaps, occluded frames); the recorder keeps the first and last value
+# seen while recording, so the difference is what happened during the recording.
 UPSTREAM_DROP_KEYS = ("lost_frames", "counter_gaps", "dropped_frames", "frame_gaps", "lost_samples",
-                      "missing_frames", "invalid_frames", "occluded_frames")
+                      "missing_frames", "invalid_frames", "occluded_frames", "dropped", "gaps")
+# The mocap node does not publish a frame with an occluded tip (docs/mocap.md): such frames are stamp
+# gaps on /tdcr/mocap/tips that are not losses. These keys count them.
+OCCLUSION_KEYS = ("invalid_frames", "occluded_frames")
 
 
 class Recording:
@@ -87,23 +91,36 @@ class Recording:
         self.gaps[self.robot.topics.mocap_tips].add(stamp)
         if frame is not None:
             self.mocap_frames.add(frame)
-        return self.sync.add_frame(stamp, proximal, distal, valid=valid, frame=frame or 0, stamp_ns=stamp_ns)
+        return self.sync.add_frame(stamp, proximal, distal, valid=valid, frame=frame or 0, stamp_ns=stamp_ns,
+                                   arrival=time.monotonic())
 
     def on_diagnostics(self, statuses: list[tuple[str, dict[str, str]]]) -> None:
-        """Keep the drop counters other nodes report (name -> {key: value})."""
+        """Keep the drop counters other nodes report: name -> {key: [first, last]} while recording."""
         for name, values in statuses:
-            drops = {k: v for k, v in values.items() if k in UPSTREAM_DROP_KEYS}
-            if drops and not name.startswith("recorder"):
-                self.upstream[name] = drops
+            if name.startswith("recorder"):
+                continue
+            for k, v in values.items():
+                if k not in UPSTREAM_DROP_KEYS:
+                    continue
+                try:
+                    n = int(float(v))
+                except ValueError:
+                    continue
+                entry = self.upstream.setdefault(name, {}).setdefault(k, [n, n])
+                entry[1] = n
+
+    def upstream_delta(self, keys: tuple[str, ...]) -> int:
+        """Sum over statuses of (last - first) of the given counters."""
+        return sum(max(0, v[1] - v[0]) for d in self.upstream.values() for k, v in d.items() if k in keys)
 
     def _seen(self, stamp: float) -> None:
         self.first_stamp = stamp if self.first_stamp is None else min(self.first_stamp, stamp)
         self.last_stamp = stamp if self.last_stamp is None else max(self.last_stamp, stamp)
 
     # -- periodic ------------------------------------------------------------------------------
-    def tick(self, now: float) -> list[SyncPair]:
+    def tick(self) -> list[SyncPair]:
         """Timer: expire waiting frames, flush the chunk, refresh the state sidecar."""
-        pairs = self.sync.expire(now)
+        pairs = self.sync.expire(time.monotonic())
         self.writer.flush()
         if time.monotonic() - self._last_state >= self.state_period:
             self._last_state = time.monotonic()
@@ -123,6 +140,7 @@ class Recording:
             "daq_counter": self.daq_counter.as_dict(),
             "mocap_frames": self.mocap_frames.as_dict(),
             "upstream": self.upstream,
+            "occluded_frames": self.upstream_delta(OCCLUSION_KEYS),
             "sync": {"topic": t.sync_tension, "max_skew_s": self.sync.max_skew, "frames": s.frames,
                      "invalid": s.invalid, "paired": s.paired, "rejected_skew": s.rejected_skew,
                      "rejected_no_tension": s.rejected_no_tension,
@@ -135,7 +153,8 @@ class Recording:
         # A counter and the stamp gaps see the same loss when both exist: take the larger view per stream.
         t = self.robot.topics
         tension = max(self.gaps[t.tension].missing, self.daq_counter.missing)
-        mocap = max(self.gaps[t.mocap_tips].missing, self.mocap_frames.missing)
+        occluded = self.upstream_delta(OCCLUSION_KEYS)
+        mocap = max(max(0, self.gaps[t.mocap_tips].missing - occluded), self.mocap_frames.missing)
         return tension + mocap + self.writer.lost
 
     def health(self) -> list[Health]:

@@ -76,6 +76,7 @@ class _Frame:
     distal: np.ndarray
     frame: int
     stamp_ns: int
+    arrival: float               # caller's clock when the frame arrived (for expiry)
 
 
 class TensionSync:
@@ -108,20 +109,25 @@ class TensionSync:
         return self._drain()
 
     def add_frame(self, stamp: float, proximal: np.ndarray, distal: np.ndarray, *, valid: bool = True,
-                  frame: int = 0, stamp_ns: int | None = None) -> list[SyncPair]:
+                  frame: int = 0, stamp_ns: int | None = None, arrival: float | None = None) -> list[SyncPair]:
         """A mocap frame; returns its pair now if the sample after it has arrived already."""
         self.stats.frames += 1
         if not valid:
             self.stats.invalid += 1
             return self._drain()
         ns = int(round(stamp * 1e9)) if stamp_ns is None else int(stamp_ns)
-        self._pending.append(_Frame(stamp, np.asarray(proximal, float), np.asarray(distal, float), frame, ns))
+        self._pending.append(_Frame(stamp, np.asarray(proximal, float), np.asarray(distal, float), frame, ns,
+                                    stamp if arrival is None else arrival))
         return self._drain()
 
     def expire(self, now: float) -> list[SyncPair]:
-        """Give up on frames older than `max_wait` at ROS time `now` (the DAQ stopped or lags)."""
+        """Give up on frames that have waited longer than `max_wait` for a later DAQ sample (the DAQ stopped).
+
+        `now` is on the clock of the frames' `arrival` (their stamp when no arrival was given): waiting
+        is measured from arrival, so a source whose stamps lag the clock is not expired for that.
+        """
         out = self._drain()
-        while self._pending and now - self._pending[0].stamp > self.max_wait:
+        while self._pending and now - self._pending[0].arrival > self.max_wait:
             self._pending.popleft()
             self.stats.rejected_no_tension += 1
         return out

@@ -41,15 +41,15 @@ def _info(args) -> int:
     topics = bagio.bag_topics(args.path)
     reader = bagio.open_reader(args.path)
     try:
-        meta = reader.metadata
-        start, end = meta.start_time * 1e-9, meta.end_time * 1e-9
+        count = reader.message_count
+        start, end = reader.start_time * 1e-9, reader.end_time * 1e-9
         size = sum(p.stat().st_size for p in args.path.glob("*.mcap"))
     finally:
         reader.close()
     custom = bagio.custom_data(args.path)
     report = json.loads(custom.get("tdcr.recorder", "{}"))
-    duration = max(0.0, end - start) if meta.message_count else 0.0
-    print(f"bag {args.path}: {meta.message_count} messages, {duration:.1f} s, {size / 1e6:.2f} MB "
+    duration = max(0.0, end - start) if count else 0.0
+    print(f"bag {args.path}: {count} messages, {duration:.1f} s, {size / 1e6:.2f} MB "
           f"(rosbag2 v{bagio.METADATA_VERSION}, mcap)")
     for topic, (typ, n) in sorted(topics.items()):
         rate = n / duration if duration > 0 else 0.0
@@ -59,7 +59,7 @@ def _info(args) -> int:
               f"rejected by skew {report.get('sync', {}).get('rejected_skew', 0)}")
     if "tdcr.recovered" in custom:
         print("  recovered by `tdcr bag recover`")
-    print(json.dumps({"bag": str(args.path), "messages": meta.message_count, "duration_s": round(duration, 3),
+    print(json.dumps({"bag": str(args.path), "messages": count, "duration_s": round(duration, 3),
                       "size_mb": round(size / 1e6, 3), "topics": {k: v[1] for k, v in topics.items()},
                       "lost_messages": report.get("lost_messages"), "recovered": "tdcr.recovered" in custom}))
     return 0

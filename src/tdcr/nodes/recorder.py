@@ -150,7 +150,7 @@ class RecorderNode(Node):
     def _tick(self) -> None:
         with self._lock:
             if not self._closed:
-                self._publish(self.rec.tick(now_s(self)))
+                self._publish(self.rec.tick())
 
     def _check_error(self) -> None:
         if self.rec.writer.failed and not self._error_logged:
