@@ -212,7 +212,7 @@ def decode_frame(payload: memoryview, version: Version) -> MocapFrame:
 
     timecode, sub, timestamp, mid, received, transmit = r.take(_SUFFIX_3)
     prec_s = prec_f = 0
-    if version.major >= 4 and r.remaining >= 10:  # precision timestamp (4.x); absent from some 4.0 servers
+    if version.major >= 4:  # precision timestamp, as the SDK's PythonClient reads it for every 4.x stream
         prec_s, prec_f = r.take(struct.Struct("<II"))
     (params,) = r.take(_I16)
     suffix = FrameSuffix(timecode, sub, timestamp, mid, received, transmit, prec_s, prec_f, params & 0xFFFF)
