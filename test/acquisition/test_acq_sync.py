@@ -1,0 +1,88 @@
+"""The pairing logic and drop counters as plain objects (no rclpy)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tdcr.acquisition.gaps import SequenceGaps, StampGaps
+from tdcr.acquisition.sync import TensionSync
+
+DAQ = 1 / 240.0
+
+
+def lin(t):
+    return np.array([1.0, 2.0]) + 3.0 * t
+
+
+def test_pair_is_interpolated_at_the_frame_stamp_and_waits_for_the_next_sample():
+    s = TensionSync(max_skew=0.005)
+    assert s.add_tension(0.0, lin(0.0)) == []
+    tf = 0.3 * DAQ
+    assert s.add_frame(tf, np.zeros(3), np.ones(3), stamp_ns=123) == []   # the sample after it is not there yet
+    assert s.pending == 1
+    pairs = s.add_tension(DAQ, lin(DAQ))
+    assert len(pairs) == 1
+    p = pairs[0]
+    assert p.stamp == tf and p.stamp_ns == 123
+    np.testing.assert_allclose(p.tensions, lin(tf), atol=1e-12)
+    assert p.skew == pytest.approx(0.7 * DAQ)
+    assert s.stats.paired == 1 and s.stats.skew_max() == pytest.approx(0.7 * DAQ)
+
+
+def test_exact_sample_gives_zero_skew_and_gap_is_rejected_and_counted():
+    s = TensionSync(max_skew=0.005)
+    for k in [0, 1, 2, 5, 6]:              # samples 3 and 4 lost: a 12.5 ms gap
+        s.add_tension(k * DAQ, lin(k * DAQ))
+    (p,) = s.add_frame(1 * DAQ, np.zeros(3), np.zeros(3))
+    assert p.skew == 0.0
+    np.testing.assert_allclose(p.tensions, lin(DAQ))
+    assert s.add_frame(3.5 * DAQ, np.zeros(3), np.zeros(3)) == []
+    assert s.stats.rejected_skew == 1
+
+
+def test_invalid_frames_never_pair_and_missing_tension_expires():
+    s = TensionSync(max_skew=0.005, max_wait=0.25)
+    assert s.add_frame(0.0, np.zeros(3), np.zeros(3)) == []           # before any sample: waits
+    s.add_tension(0.001, lin(0.001))
+    assert s.stats.rejected_no_tension == 1                            # no sample before it
+    s.add_frame(0.002, np.zeros(3), np.zeros(3), valid=False)
+    assert s.stats.invalid == 1 and s.pending == 0
+    s.add_frame(0.5, np.zeros(3), np.zeros(3), arrival=10.0)
+    assert s.expire(10.1) == [] and s.pending == 1
+    s.expire(10.3)
+    assert s.pending == 0 and s.stats.rejected_no_tension == 2
+
+
+def test_late_and_duplicate_samples_keep_the_buffer_sorted():
+    s = TensionSync(max_skew=0.005)
+    s.add_tension(0.0, lin(0.0))
+    s.add_tension(2 * DAQ, lin(2 * DAQ))
+    s.add_tension(DAQ, lin(DAQ))            # arrives late
+    s.add_tension(DAQ, lin(DAQ))            # duplicate
+    (p,) = s.add_frame(1.5 * DAQ, np.zeros(3), np.zeros(3))
+    np.testing.assert_allclose(p.tensions, lin(1.5 * DAQ))
+    assert p.skew == pytest.approx(0.5 * DAQ)
+
+
+def test_max_skew_must_be_positive():
+    with pytest.raises(ValueError):
+        TensionSync(max_skew=0.0)
+
+
+def test_stamp_gaps_count_missing_messages_but_not_jitter():
+    g = StampGaps(period=DAQ)
+    for t in [0, 1, 2.4, 3, 6, 7]:          # 0.4 period jitter is fine; 3 -> 6 misses two
+        g.add(t * DAQ)
+    assert g.missing == 2 and g.gaps == 1
+    g.add(5 * DAQ)
+    assert g.out_of_order == 1
+
+
+def test_sequence_gaps_wrap_at_the_counter_modulus():
+    q = SequenceGaps(modulus=256)
+    for v in [253, 254, 255, 0, 1, 4, 5]:
+        q.add(v)
+    assert q.missing == 2 and q.gaps == 1
+    q.add(5)
+    assert q.repeats == 1
