@@ -134,7 +134,7 @@ class TrialSequencer:
         while True:
             seg = self.segments[self._seg]
             n = self.settle + len(seg.phases)
-            k = int((now - self._seg_start) * self.rate)
+            k = int((now - self._seg_start) * self.rate + 1e-6)   # epsilon: float time on exact ticks
             if k < n:
                 break
             # finish this trial (once), move on without losing the time already spent
