@@ -51,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--no-prbm", action="store_true")
     r.add_argument("--prbm-maxiter", type=int, default=40)
     r.add_argument("--threads", type=int, default=1)
+    r.add_argument("--workers", type=int, default=1, help="run the splits in this many parallel processes")
     r.add_argument("--robot")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=_report)
@@ -94,8 +95,9 @@ def _train(args: argparse.Namespace) -> int:
                 "epochs_run": len(res.history), "dataset": _dataset_info(args.data, ds),
                 "curve": [[h["epoch"], h["train_mse"], h["val_mse"]] for h in res.history]}
     test = ds.subset(split.test)
-    past = history_windows(ds.tensions, ds.trial_id, ds.time, res.module.cfg.history)[split.test] \
-        if getattr(res.module.cfg, "history", 0) else None
+    hcfg = res.module.cfg
+    past = history_windows(ds.tensions, ds.trial_id, ds.time, hcfg.history, hcfg.history_stride)[split.test] \
+        if getattr(hcfg, "history", 0) else None
     save_artifact(out, kind=args.model, config=mcfg, module=res.module, normaliser=res.normaliser,
                   tendon_names=robot.tendon_names, robot=robot, training=training)
     metrics = summarise(load_model(out, robot=robot).predict(test.tensions, past=past), test, robot)
@@ -137,7 +139,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         idx = np.arange(len(ds))
     else:
         idx = make_split(ds, split_name, seed=seed or 0).test
-    past = history_windows(ds.tensions, ds.trial_id, ds.time, model.history)[idx] if model.history else None
+    past = (history_windows(ds.tensions, ds.trial_id, ds.time, model.history, model.history_stride)[idx]
+            if model.history else None)
     test = ds.subset(idx)
     metrics = summarise(model.predict(test.tensions, past=past), test, robot)
     one = test.tensions[:1]
@@ -179,7 +182,7 @@ def _report(args: argparse.Namespace) -> int:
     cfg = ProtocolConfig(splits=tuple(args.splits.split(",")), runs=runs, prbm=not args.no_prbm,
                          prbm_maxiter=args.prbm_maxiter, seed=args.seed,
                          train=TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads),
-                         artefact_dir=out / "artefacts")
+                         artefact_dir=out / "artefacts", workers=args.workers)
     info = _dataset_info(args.data, ds)
     results = run_protocol(ds, robot, cfg, progress=not args.quiet, dataset_info=info)
     command = "tdcr " + " ".join(sys.argv[1:]) if sys.argv and "tdcr" in sys.argv[0] else "tdcr report"

@@ -93,6 +93,7 @@ class TipModel:
         self.robot_fingerprint: str = payload["robot"]["fingerprint"]
         self.normaliser = Normaliser.from_dict(payload["normalisation"])
         self.history: int = int(self.config.get("history", 0))
+        self.history_stride: int = int(self.config.get("history_stride", 1))
         self.device = device
         self.module = module.to(device).eval()
 
@@ -107,7 +108,8 @@ class TipModel:
         """Tip positions (N, 2, 3) [m] for tensions (N, m) [N] in `tendon_names` order.
 
         The hysteresis-aware kind also needs `past` (N, H, m) [N]; without it the rows of `tensions`
-        are taken as one consecutive series (e.g. a trial) and the history is built from them.
+        are taken as one consecutive series (e.g. a trial) and the history is built from them
+        (`history` samples, `history_stride` apart, see data.history_windows).
         """
         t = np.asarray(tensions, dtype=np.float64)
         if t.ndim != 2 or t.shape[1] != len(self.tendon_names):
@@ -116,7 +118,8 @@ class TipModel:
         if not np.isfinite(t).all():
             raise ModelError("tensions hold NaN or inf; drop or repair those samples before predicting")
         if self.history and past is None:
-            past = history_windows(t, np.zeros(len(t), dtype=int), np.arange(len(t), dtype=float), self.history)
+            past = history_windows(t, np.zeros(len(t), dtype=int), np.arange(len(t), dtype=float), self.history,
+                                   self.history_stride)
         out = np.empty((len(t), 2, 3))
         for a in range(0, len(t), batch_size):
             x = torch.from_numpy(self.normalise_input(t[a:a + batch_size])).to(self.device)

@@ -133,20 +133,23 @@ def make_split(ds: TipDataset, name: str, *, seed: int = 0) -> Split:
     raise DatasetError(f"unknown split {name!r}: use 'random' (paper) or 'trials' (leave trials out)")
 
 
-def history_windows(tensions: np.ndarray, trial_id: np.ndarray, time: np.ndarray, length: int) -> np.ndarray:
-    """The `length` tension samples before each sample of its own trial, oldest first: (N, length, m).
+def history_windows(tensions: np.ndarray, trial_id: np.ndarray, time: np.ndarray, length: int,
+                    stride: int = 1) -> np.ndarray:
+    """`length` tension samples before each sample of its own trial, `stride` apart, oldest first: (N, length, m).
 
     Before a trial's first sample the window repeats that first sample (the robot rests before a trial
     starts). Samples are ordered by time within each trial whatever their order in the arrays.
     """
     n, m = tensions.shape
+    span = length * stride
     out = np.empty((n, length, m), dtype=np.float64)
     for trial in np.unique(trial_id):
         idx = np.flatnonzero(trial_id == trial)
         idx = idx[np.argsort(time[idx], kind="stable")]
         seq = tensions[idx]                                                  # (n_t, m)
-        padded = np.concatenate([np.repeat(seq[:1], length, axis=0), seq])  # (length + n_t, m)
-        # Window k holds padded[k : k + length], i.e. the `length` samples before seq[k].
-        win = np.lib.stride_tricks.sliding_window_view(padded, length, axis=0)[: len(seq)]  # (n_t, m, length)
-        out[idx] = win.transpose(0, 2, 1)
+        padded = np.concatenate([np.repeat(seq[:1], span, axis=0), seq])    # (span + n_t, m)
+        # Window k holds padded[k : k + span], i.e. the `span` samples before seq[k]; keep every stride-th,
+        # ending with the sample just before seq[k].
+        win = np.lib.stride_tricks.sliding_window_view(padded, span, axis=0)[: len(seq)]  # (n_t, m, span)
+        out[idx] = win[:, :, stride - 1::stride].transpose(0, 2, 1)
     return out

@@ -36,6 +36,8 @@ class GAANetConfig:
     residual: bool = True         # latent + attention(latent). Not stated in the paper; standard since
                                   # Vaswani et al. 2017, it keeps the latent when the weights are flat
     history: int = 0              # >0: the hysteresis-aware variant (a GRU over this many past samples)
+    history_stride: int = 4       # samples between two history steps: 16 x 4 spans ~0.5 s at 120 Hz, back
+                                  # past a staircase hold to the last ramp (pull or release)
     gru_hidden: int = 64          # width of that GRU's state
     extra: dict = field(default_factory=dict)  # free-form notes stored with the artefact
 

@@ -41,6 +41,7 @@ class ProtocolConfig:
     seed: int = 0
     train: TrainConfig = field(default_factory=TrainConfig)
     artefact_dir: Path | None = None   # where {split}/{run}.pt go (models/ ships the random-split ones)
+    workers: int = 1               # >1: the splits run in parallel processes (one per split)
 
 
 def prbm_samples(ds: TipDataset, split: Split, k: int, seed: int) -> np.ndarray:
@@ -73,7 +74,7 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
         save_artifact(path, kind=kind, config=mcfg, module=res.module, normaliser=res.normaliser,
                       tendon_names=robot.tendon_names, robot=robot, training=training)
         model = load_model(path, robot=robot)
-        pred = model.predict(test.tensions, past=_past(ds, split, model.history))
+        pred = model.predict(test.tensions, past=_past(ds, split, model.history, model.history_stride))
         metrics = summarise(pred, test, robot)
         one = test.tensions[:1]
         t_pred = time_per_prediction(lambda x: model.predict(x, past=_past_one(x, model.history)), one)
@@ -117,11 +118,11 @@ def improvements(models: dict) -> dict:
     return out
 
 
-def _past(ds: TipDataset, split: Split, history: int) -> np.ndarray | None:
+def _past(ds: TipDataset, split: Split, history: int, stride: int) -> np.ndarray | None:
     if not history:
         return None
     from tdcr.learning.data import history_windows
-    return history_windows(ds.tensions, ds.trial_id, ds.time, history)[split.test]
+    return history_windows(ds.tensions, ds.trial_id, ds.time, history, stride)[split.test]
 
 
 def _past_one(x: np.ndarray, history: int) -> np.ndarray | None:
@@ -132,8 +133,20 @@ def run_protocol(ds: TipDataset, robot: RobotDescription, cfg: ProtocolConfig | 
                  progress: bool = True, dataset_info: dict | None = None) -> dict:
     cfg = cfg or ProtocolConfig()
     t0 = time.perf_counter()
-    results = {"splits": {s: run_split(ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
-                          for s in cfg.splits},
+    if cfg.workers > 1 and len(cfg.splits) > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawn: a fresh interpreter per split (no forked torch thread pools); each seeds itself.
+        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(cfg.splits)),
+                                 mp_context=mp.get_context("spawn")) as pool:
+            futures = {s: pool.submit(run_split, ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
+                       for s in cfg.splits}
+            per_split = {s: f.result() for s, f in futures.items()}
+    else:
+        per_split = {s: run_split(ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
+                     for s in cfg.splits}
+    results = {"splits": per_split,
                "dataset": dataset_info or {}, "robot": robot.name, "total_length_m": robot.total_length,
                "train_config": cfg.train.to_dict(), "seed": cfg.seed}
     results["seconds"] = time.perf_counter() - t0

@@ -95,7 +95,8 @@ def train_model(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: 
     device = pick_device(cfg.device)
     module = build_module(kind, model_config).to(device)
     history = int(model_config.get("history", 0))
-    past_all = history_windows(ds.tensions, ds.trial_id, ds.time, history) if history else None
+    stride = int(model_config.get("history_stride", 1))
+    past_all = history_windows(ds.tensions, ds.trial_id, ds.time, history, stride) if history else None
     norm = Normaliser.fit(ds.tensions[split.train], ds.tips[split.train])
     xt, pt, yt = _tensors(ds, split.train, norm, history, device, past_all)
     xv, pv, yv = _tensors(ds, split.val, norm, history, device, past_all)
