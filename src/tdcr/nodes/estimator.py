@@ -1,0 +1,200 @@
+"""GAANet estimator node: tension -> tip estimates (PoseArray, the input's stamp), RViz markers, live accuracy.
+
+Thin: the checks, the inference and the accuracy monitor are `tdcr.estimation` (ROS-free). Topics
+(robot.topics): in tension (sensor_msgs/JointState) and mocap_tips (geometry_msgs/PoseArray); out
+estimate_tips (PoseArray), estimate_markers (visualization_msgs/MarkerArray), estimate_error
+(sensor_msgs/JointState, names "<segment>/<mean|rms|max|last>", `position` = rolling tip error [m],
+see docs/estimation.md) and /diagnostics. Parameters: see `EstimatorNode.__init__`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import Point, Pose, PoseArray
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import Marker, MarkerArray
+
+from tdcr.description import load_robot
+from tdcr.errors import TdcrError
+from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
+from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips, to_time
+from tdcr.nodes.runner import run
+from tdcr.paths import models_dir
+
+MARKER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_ESTIMATE_RGBA = (0.1, 0.5, 1.0, 0.9)   # blue: estimated tips and backbone chord
+_MEASURED_RGBA = (0.1, 0.9, 0.3, 0.9)   # green: mocap tips
+
+
+def _color(rgba) -> ColorRGBA:
+    return ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+
+
+def _point(p) -> Point:
+    return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+class EstimatorNode(Node):
+    def __init__(self, **node_kwargs) -> None:
+        super().__init__("tdcr_estimator", **node_kwargs)
+        from tdcr.estimation.predictor import load_predictor  # imports torch: keep it out of module import
+
+        robot = self.robot = load_robot(declare(self, "robot", "") or None)
+        declare(self, "rig", "sim")
+        model_path = declare(self, "model", "") or str(models_dir() / "gaanet.pt")
+        device = str(declare(self, "device", "cpu"))                 # "cpu" | "cuda" (used when present)
+        fast = bool(declare(self, "fast", True))                     # fused numpy path on CPU
+        input_topic = declare(self, "input_topic", "") or robot.topics.tension
+        margin = float(declare(self, "range_margin", -1.0))           # N beyond [tension_min, tension_max]
+        if margin < 0:  # default: load-cell noise must not reject a slack tendon reading -0.02 N
+            margin = max(5 * robot.loadcells.noise_std, robot.loadcells.resolution)
+        window = float(declare(self, "accuracy_window", 5.0))        # s of rolling accuracy
+        tolerance = float(declare(self, "match_tolerance", 0.0))     # s; 0 = one load-cell period
+        tolerance = tolerance if tolerance > 0 else 1.0 / robot.loadcells.rate
+        self._marker_period = 1.0 / max(float(declare(self, "marker_rate", 30.0)), 1e-3)
+        error_period = 1.0 / max(float(declare(self, "error_rate", 10.0)), 1e-3)
+        # Datasets sample at mocap frames, so a hysteresis-aware model's history is kept at that spacing.
+        history_period = 1.0 / robot.mocap.rate
+
+        self.predictor, notes = load_predictor(model_path, robot=robot, device=device, fast=fast,
+                                               history_period=history_period)
+        self.model_name = model_path
+        for note in notes:
+            self.get_logger().warning(note)
+        self.notes = notes
+        segments = [s.name for s in robot.segments]
+        self.accuracy = AccuracyMonitor(segments, tolerance=tolerance, window=window)
+        inputs = TensionInput(self.predictor.tendon_names, tension_min=robot.limits.tension_min,
+                              tension_max=robot.limits.tension_max, margin=margin)
+        self.core = Estimator(self.predictor, inputs, accuracy=self.accuracy)
+        self.frame_id = robot.frames.base
+        diameters = [d for _, d in robot.backbone_profile]
+        self._sphere = max(diameters)        # marker sizes from the robot: tip spheres as the disks
+        self._line = min(diameters)
+        self._seen_mocap = False
+        self._bad_mocap = 0
+        self._last_marker = -math.inf
+        self._last_est = None
+        self._last_measured = None
+        self._published_matched = -1
+
+        t = robot.topics
+        self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_QOS)
+        self.marker_pub = self.create_publisher(MarkerArray, t.estimate_markers, MARKER_QOS)
+        self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_QOS)
+        self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS)
+        self.create_subscription(PoseArray, t.mocap_tips, self._on_mocap, SENSOR_QOS)
+        self.diagnostics = DiagnosticsPublisher(self, self._health, topic=t.diagnostics, hardware_id="estimator")
+        self.create_timer(0.1, self.diagnostics.check_change)   # a burst of rejections shows within 0.1 s
+        self.create_timer(error_period, self._publish_error)
+        self.get_logger().info(f"model {model_path} ({self.predictor.kind}, {self.predictor.backend}); "
+                               f"{input_topic} -> {t.estimate_tips}")
+
+    # -- callbacks ----------------------------------------------------------------------------------
+    def _on_tension(self, msg: JointState) -> None:
+        result = self.core.estimate(from_time(msg.header.stamp), msg.name, msg.effort, now=time.monotonic())
+        if isinstance(result, Rejection):
+            self.get_logger().warning(f"tension rejected: {result}", throttle_duration_sec=2.0)
+            return
+        out = PoseArray()
+        out.header.stamp = msg.header.stamp            # exactly the input's stamp (no float round trip)
+        out.header.frame_id = self.frame_id
+        for p in result.tips:
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
+            pose.orientation.w = 1.0
+            out.poses.append(pose)
+        self.tips_pub.publish(out)
+        self._last_est = result
+        now = time.monotonic()
+        if now - self._last_marker >= self._marker_period:
+            self._last_marker = now
+            self.marker_pub.publish(self._markers(msg.header.stamp))
+
+    def _on_mocap(self, msg: PoseArray) -> None:
+        try:
+            tips = pose_array_to_tips(msg)
+        except ValueError as err:
+            self._bad_mocap += 1
+            self.get_logger().warning(f"mocap tips ignored: {err}", throttle_duration_sec=5.0)
+            return
+        self._seen_mocap = True
+        measured = np.stack([tips.proximal, tips.distal])
+        self._last_measured = measured
+        self.accuracy.add_measurement(tips.stamp, measured)
+
+    def _publish_error(self) -> None:
+        if self.accuracy.matched == self._published_matched:
+            return
+        self._published_matched = self.accuracy.matched
+        summary = self.accuracy.summary()
+        if math.isnan(summary.stamp):
+            return
+        names, values = error_fields(summary)
+        msg = JointState()
+        msg.header.stamp = to_time(summary.stamp)
+        msg.name = names
+        msg.position = values
+        self.error_pub.publish(msg)
+
+    # -- outputs ------------------------------------------------------------------------------------
+    def _markers(self, stamp) -> MarkerArray:
+        arr = MarkerArray()
+
+        def marker(ns: str, mid: int, kind: int, rgba, scale: float) -> Marker:
+            m = Marker()
+            m.header.stamp = stamp
+            m.header.frame_id = self.frame_id
+            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+            m.pose.orientation.w = 1.0
+            m.scale.x = m.scale.y = m.scale.z = scale
+            m.color = _color(rgba)
+            m.lifetime.sec = 1          # vanish if the estimator stops
+            return m
+
+        tips = self._last_est.tips
+        spheres = marker("estimate", 0, Marker.SPHERE_LIST, _ESTIMATE_RGBA, self._sphere)
+        spheres.points = [_point(p) for p in tips]
+        chord = marker("estimate", 1, Marker.LINE_STRIP, _ESTIMATE_RGBA, self._line)
+        chord.points = [_point((0.0, 0.0, 0.0))] + [_point(p) for p in tips]
+        arr.markers += [spheres, chord]
+        if self._last_measured is not None:
+            measured = marker("measured", 0, Marker.SPHERE_LIST, _MEASURED_RGBA, self._sphere)
+            measured.points = [_point(p) for p in self._last_measured]
+            arr.markers.append(measured)
+            summary = self.accuracy.summary()
+            if summary.segments and summary.segments[0].count:
+                text = marker("error", 0, Marker.TEXT_VIEW_FACING, (1.0, 1.0, 1.0, 1.0), 2 * self._sphere)
+                text.pose.position = _point(tips[-1] + np.array([0.0, 0.0, 3 * self._sphere]))
+                text.text = "  ".join(f"{s.name} {s.mean * 1e3:.1f} mm" for s in summary.segments if s.count)
+                arr.markers.append(text)
+        return arr
+
+    def _health(self):
+        est = self.core.health(time.monotonic(), backend=self.predictor.backend, model=self.model_name)
+        if self.notes:
+            est.values["notes"] = "; ".join(self.notes)
+        acc = accuracy_health(self.accuracy.summary(), total_length=self.robot.total_length,
+                              seen_mocap=self._seen_mocap)
+        if self._bad_mocap:
+            acc.values["bad_mocap_messages"] = str(self._bad_mocap)
+        return [est, acc]
+
+
+def main(argv=None) -> int:
+    try:
+        return run(lambda: [EstimatorNode()], argv=argv)
+    except TdcrError as err:
+        print(f"estimator: error: {err}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
