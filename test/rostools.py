@@ -6,44 +6,31 @@ one machine never share one) with LOCALHOST discovery, so DDS traffic stays on l
 
 from __future__ import annotations
 
-import fcntl
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
+from tdcr.launcher import DomainLock
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
-_LOCK_DIR = Path(tempfile.gettempdir()) / "tdcr-ros-domains"
-_held: dict[int, object] = {}
+_held: dict[int, DomainLock] = {}
 
 
 def acquire_domain() -> int:
     """A ROS domain id (1..200) no other test process on this machine holds right now."""
-    _LOCK_DIR.mkdir(exist_ok=True)
-    start = (os.getpid() * 7) % 200
-    for k in range(200):
-        dom = 1 + (start + k) % 200
-        if dom in _held:
-            continue
-        f = open(_LOCK_DIR / f"{dom}.lock", "w")
-        try:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            f.close()
-            continue
-        _held[dom] = f
-        return dom
-    raise RuntimeError("no free ROS domain id")
+    lock = DomainLock(exclude=set(_held))
+    _held[lock.domain] = lock
+    return lock.domain
 
 
 def release_domain(dom: int) -> None:
-    f = _held.pop(dom, None)
-    if f is not None:
-        f.close()
+    lock = _held.pop(dom, None)
+    if lock is not None:
+        lock.release()
 
 
 def ros_env(domain: int, **extra: str) -> dict[str, str]:

@@ -6,13 +6,16 @@ id), forwards Ctrl-C / SIGTERM to all of them, and stops the group when any requ
 
 from __future__ import annotations
 
+import fcntl
 import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from importlib.util import find_spec
+from pathlib import Path
 
 
 def ros_environment(domain_id: int | None = None) -> dict[str, str]:
@@ -23,6 +26,38 @@ def ros_environment(domain_id: int | None = None) -> dict[str, str]:
         env["ROS_DOMAIN_ID"] = str(domain_id)
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+class DomainLock:
+    """Holds a ROS domain id (1..200) that no other process on this machine holds (a lock file per id).
+
+    Used by `tdcr demo` and the test fixtures, so concurrent stacks on one machine never share DDS
+    traffic even with LOCALHOST discovery.
+    """
+
+    LOCK_DIR = Path(tempfile.gettempdir()) / "tdcr-ros-domains"
+
+    def __init__(self, *, start: int | None = None, exclude: set[int] | frozenset[int] = frozenset()) -> None:
+        self.LOCK_DIR.mkdir(exist_ok=True)
+        first = (os.getpid() * 7) % 200 if start is None else start
+        for k in range(200):
+            dom = 1 + (first + k) % 200
+            if dom in exclude:
+                continue
+            f = open(self.LOCK_DIR / f"{dom}.lock", "w")
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                f.close()
+                continue
+            self.domain, self._file = dom, f
+            return
+        raise RuntimeError("no free ROS domain id in 1..200 on this machine")
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
 
 
 @dataclass
