@@ -14,9 +14,10 @@ from __future__ import annotations
 import ipaddress
 import logging
 import socket
+import struct
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -25,7 +26,6 @@ import numpy as np
 from tdcr.description import RobotDescription
 from tdcr.errors import MocapError
 from tdcr.mocap import encode
-from tdcr.mocap.decode import split_header
 from tdcr.mocap.protocol import (
     NATNET_4_1,
     CameraDescription,
@@ -102,6 +102,7 @@ class MotiveServer:
         self.sent: deque[SentFrame] = deque(maxlen=int(self.rate * 300))
         self.clients: dict[tuple[str, int], float] = {}             # unicast address -> last heard (monotonic)
         self.counts: dict[str, int] = {"frames": 0, "bad_requests": 0, "tips_errors": 0, "late": 0}
+        self.requests: Counter[str] = Counter()                     # requests received, by message name
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -222,8 +223,15 @@ class MotiveServer:
     def _command(self, data: bytes, addr: tuple[str, int], ticks: int) -> None:
         sock = self._cmd
         assert sock is not None
-        message_id, payload = split_header(data)
+        # Requests are parsed leniently, as Motive does: the SDK samples append a NUL that the size omits.
+        if len(data) < 4:
+            raise ValueError(f"{len(data)}-byte request")
+        message_id, size = struct.unpack_from("<HH", data)
+        if len(data) - 4 < size:
+            raise ValueError(f"request {message_id} shorter than its header says")
         mid = MessageId(message_id)
+        payload = memoryview(data)[4:]
+        self.requests[mid.name] += 1
         if not self.multicast and mid not in (MessageId.DISCONNECT,):
             with self._lock:
                 self.clients[addr] = time.monotonic()
