@@ -59,6 +59,10 @@ class EagerPredictor:
         import torch
 
         self._torch = torch
+        if model.device.type == "cpu":
+            # Batch 1 gains nothing from intra-op threads, and on a busy machine their hand-offs stall
+            # for milliseconds (measured: p99 30 ms with 2 threads vs 0.2 ms with 1).
+            torch.set_num_threads(1)
         self.kind = model.kind
         self.tendon_names = list(model.tendon_names)
         self.device = model.device

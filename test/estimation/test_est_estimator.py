@@ -1,0 +1,62 @@
+"""The estimator core: estimates for good messages, counted rejections for bad ones, health levels."""
+
+import math
+
+import numpy as np
+
+from est_helpers import save_model, tension_series
+from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health
+from tdcr.estimation.predictor import load_predictor
+from tdcr.interfaces import Health
+
+
+def make(robot, predictor):
+    inputs = TensionInput(robot.tendon_names, tension_min=0.0, tension_max=robot.limits.tension_max, margin=0.05)
+    acc = AccuracyMonitor([s.name for s in robot.segments], tolerance=1 / 240)
+    return Estimator(predictor, inputs, accuracy=acc, window=2.0)
+
+
+def test_estimates_rejections_and_health(tmp_path, robot):
+    pred, _ = load_predictor(save_model(tmp_path / "g.pt", robot), robot=robot, history_period=1 / 120)
+    est = make(robot, pred)
+    names = robot.tendon_names
+    assert est.health(0.0).level == Health.STALE
+    t = tension_series(20, robot)
+    for k, row in enumerate(t):
+        out = est.estimate(100 + k / 240, names, row, now=k / 240)
+        assert not isinstance(out, Rejection) and out.tips.shape == (2, 3) and out.stamp == 100 + k / 240
+    assert est.health(0.1).level == Health.OK
+    bad = est.estimate(101.0, names, [math.nan] + list(t[0, 1:]), now=0.1)
+    assert isinstance(bad, Rejection) and bad.code == "non_finite"
+    h = est.health(0.1)
+    assert h.level == Health.WARN and "non_finite" in h.message and h.values["rejected_non_finite"] == "1"
+    for k in range(5):
+        est.estimate(102.0, ["p1"], [1.0], now=3.0 + k * 0.01)     # only bad traffic in the last window
+    h = est.health(3.1)
+    assert h.level == Health.ERROR and "missing tendons" in h.message
+    assert est.received == 26 and est.estimated == 20 and sum(est.rejected.values()) == 6
+    assert est.health(10.0).level == Health.STALE
+    assert float(h.values["inference_p50_us"]) > 0
+
+
+def test_a_failing_predictor_is_a_rejection_not_a_crash(robot):
+    def broken(t, stamp):
+        raise RuntimeError("boom")
+
+    est = make(robot, broken)
+    out = est.estimate(1.0, robot.tendon_names, [1.0] * 6, now=0.0)
+    assert isinstance(out, Rejection) and out.code == "inference" and "boom" in out.reason
+    est2 = make(robot, lambda t, s: np.full((2, 3), np.nan))
+    assert est2.estimate(1.0, robot.tendon_names, [1.0] * 6, now=0.0).code == "inference"
+
+
+def test_accuracy_health_in_mm_and_percent(robot):
+    acc = AccuracyMonitor(["proximal", "distal"], tolerance=0.004)
+    assert accuracy_health(acc.summary(), total_length=robot.total_length, seen_mocap=False).level == Health.STALE
+    base = np.array([[0, 0, 0.135], [0, 0, 0.27]])
+    acc.add_estimate(1.0, base)
+    acc.add_measurement(1.0, base + [[0.0027, 0, 0], [0, 0.0054, 0]])
+    acc.add_estimate(1.1, base)
+    h = accuracy_health(acc.summary(), total_length=robot.total_length, seen_mocap=True)
+    assert h.level == Health.OK and h.values["distal_mean_mm"] == "5.40"
+    assert h.values["proximal_mean_pct_length"] == "1.00"     # 2.7 mm of 270 mm
