@@ -27,7 +27,7 @@ MAX_REORDER = 3          # frames: a number this much lower than the last one is
 class TipTracker:
     """Turns decoded frames into TipPairs; counts everything that keeps a frame from being published."""
 
-    def __init__(self, robot: RobotDescription, *, occlusion_warn_fraction: float = 0.05) -> None:
+    def __init__(self, robot: RobotDescription, *, occlusion_warn_fraction: float = 0.10) -> None:
         bodies = robot.mocap.rigid_bodies
         self.names = (bodies.proximal.name, bodies.distal.name)
         self.configured_ids = (bodies.proximal.id, bodies.distal.id)
