@@ -34,10 +34,13 @@ backbone_profile:
   - [1.0, 0.012]
 
 # Printed TPU 95A. The datasheet tensile modulus is ~26 MPa; printed, high-infill parts measure
-# 25-60 MPa depending on infill and print direction, so E is a calibration parameter (PRBM fits it).
+# tens of MPa depending on infill, print direction and strain rate, so E is a calibration parameter
+# (PRBM fits it). The twin uses 70 MPa (bending modulus of a 100 %-infill print, upper end of the
+# range): with it the paper's tension range (peaks ~4.4 N) bends the proximal segment of a C-shape up
+# to ~105 deg and a distal segment ~50-60 deg (docs/twin.md); 40 MPa would coil the robot past 180 deg.
 material:
   name: TPU 95A
-  youngs_modulus: 4.0e7      # Pa
+  youngs_modulus: 7.0e7      # Pa
   poisson_ratio: 0.45
   density: 1210.0            # kg/m^3
 

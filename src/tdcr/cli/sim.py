@@ -62,7 +62,7 @@ def _solve(args: argparse.Namespace) -> int:
         raise PhysicsError(f"--tensions: tendons cannot push, got negative values {t.tolist()}")
     force = None if args.tip_force is None else np.array(_floats(args.tip_force, 3, "--tip-force"))
     model = StaticModel(robot)
-    shape = model.solve(model.uniform_tensions(t), payload_kg=args.payload_g * 1e-3, tip_force=force)
+    shape = model.solve(t, payload_kg=args.payload_g * 1e-3, tip_force=force)
     tips = shape.tips
     print(json.dumps({"proximal_tip": tips[0].tolist(), "distal_tip": tips[-1].tolist(),
                       "residual": shape.residual}))

@@ -1,29 +1,30 @@
 """Compiled kernels: Kirchhoff-rod statics with tendon loads, integrated by RK4 and solved by shooting.
 
-Formulation (Rucker & Webster 2011, IEEE T-RO 27(6), written in "cut" form). Cut the robot at arc
-length s and balance the part distal of the cut, rod *and* the tendon pieces that cross the cut. The
-tendon/backbone contact forces and the knots at the termination disks are then internal, and
+Formulation (Rucker & Webster 2011, IEEE T-RO 27(6), in "cut" form, with disk-wise tendon routing).
+Cut the robot at arc length s and balance the part distal of the cut: rod *and* the tendon pieces
+that cross the cut. Tendon/disk contact forces, hole friction and the knots at the termination disks
+are then internal, and the rod's internal moment (force the distal part exerts on the proximal one) is
 
-    m(s) = H(s) - sum_i tau_i(s) (R r_i) x t_i(s)                                    (1)
+    m(s) = H(s) - sum_i tau_i(s) (A_i - p(s)) x e_i                                   (1)
 
-where m is the rod's internal moment, tau_i the tension of tendon i where it crosses s, r_i its
-(constant, body-frame) routing offset, t_i its unit tangent, and H(s) the moment about p(s) of the
-external loads distal of s (backbone and disk weights, payload, tip force). H obeys
+where tendon i crosses the cut with tension tau_i on the straight chord from hole A_i (in the disk
+at the proximal end of the current subsegment) along the unit direction e_i towards the next hole:
+between disks a tendon runs straight, not along the backbone (this matters here: the 4 mm necks
+bend far more sharply than the tendon line). H(s) is the moment about p(s) of the external loads
+distal of s (backbone and disk weights, payload, tip force); it obeys
 
     H' = -p' x F(s),     F(s) = F_tip + g * (mass distal of s)                        (2)
 
-and is continuous at the disks (a point weight adds the same moment to M and p x F). For an
-inextensible, unshearable rod (v = e3, paper Sec. III) the tendon tangent in the body frame is
-w_i / |w_i| with w_i = e3 + u x r_i (Rucker & Webster eq. 12), so with K = diag(EI, EI, GJ) the
-body-frame form of (1), K u = R^T H - sum_i tau_i r_i x w_i / |w_i|, gives
+and is continuous at the disks (a point weight adds the same moment to M and p x F). The rod is
+inextensible and unshearable (v = e3; the paper neglects extension, Sec. III), p' = R e3, R' = R[u]x,
+and the constitutive law K u = R^T m with K = diag(EI, EI, GJ)(s) gives u algebraically from (1):
+a varying EI(s) enters exactly, with no K'(s) term to drop and no jump condition at a diameter step.
+The chord directions e_i depend on the next disk's pose, so they are an input here (in the frame of
+the proximal disk) and are iterated to a fixed point by the caller (tdcr.physics.statics).
+Unknowns of the shooting: H(0) (3); residual: H(L) - M_tip.
 
-    EI u_x = h_x - sum tau_i r_iy c_i/|w_i|,   EI u_y = h_y + sum tau_i r_ix c_i/|w_i|,
-    (GJ + sum tau_i |r_i|^2/|w_i|) u_z = h_z,       c_i = 1 + u_x r_iy - u_y r_ix.     (3)
-
-(3) is solved pointwise: c_i/|w_i| = 1/sqrt(1 + (u_z |r_i| / c_i)^2) is 1 to within 1e-9 unless the rod
-twists, so a first pass takes it as 1 and a second, exact pass runs only when |u_z r_i| > 4e-5.
-Because u comes from the moment algebraically, a varying EI(s) enters exactly, with no K'(s) term
-to drop and no jump condition at a diameter step. Unknowns: H(0) (3); residual: H(L) - M_tip.
+All compiled kernels live in this one file on purpose: numba's on-disk cache (cache=True) is keyed on
+the file of each function, so a kernel calling a kernel of another file would keep a stale copy.
 """
 
 from __future__ import annotations
@@ -31,61 +32,34 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-# A tendon whose axial tangent component c_i falls below this would cross the backbone axis
-# (curvature ~ 1/r): the state is non-physical and the integration is abandoned.
-C_MIN = 0.2
-
 STATUS_OK = 0
 STATUS_MAX_ITER = 1
-STATUS_INVALID = 2      # the integration left the physical region (see C_MIN) or produced NaN
+STATUS_INVALID = 2      # the integration produced NaN or inf
 STATUS_STALLED = 3      # the line search could not reduce the residual
 
 
-@njit(cache=True, inline="always")
-def _rhs(y, ei, gj, w, g, ftip, tau, rx, ry, dy):
-    """dy/ds for y = [p (3), R row-major (9), H (3)]; returns False if the state is non-physical."""
-    hx = y[3] * y[12] + y[6] * y[13] + y[9] * y[14]      # h = R^T H (body frame)
-    hy = y[4] * y[12] + y[7] * y[13] + y[10] * y[14]
-    hz = y[5] * y[12] + y[8] * y[13] + y[11] * y[14]
-    nt = tau.shape[0]
-    # Pass 1: c_i / |w_i| = 1 (exact when u_z = 0): bending needs no square root.
-    sx = 0.0
-    sy = 0.0
-    for i in range(nt):
-        sx += tau[i] * ry[i]
-        sy += tau[i] * rx[i]
-    ux = (hx - sx) / ei
-    uy = (hy + sy) / ei
-    ok = True
-    sz = 0.0
-    rmax2 = 0.0
-    for i in range(nt):
-        if tau[i] == 0.0:
+@njit(cache=True)
+def _rhs(y, ei, gj, w, g, ftip, tau, amat, emat, dy):
+    """dy/ds for y = [p (3), R row-major (9), H (3)], tendon chords through amat (m,3) along emat (m,3)."""
+    mx = 0.0
+    my = 0.0
+    mz = 0.0
+    for i in range(tau.shape[0]):
+        ti = tau[i]
+        if ti == 0.0:
             continue
-        c = 1.0 + ux * ry[i] - uy * rx[i]
-        if c < C_MIN:
-            ok = False
-        r2 = rx[i] * rx[i] + ry[i] * ry[i]
-        rmax2 = max(rmax2, r2)
-        sz += tau[i] * r2 / c
-    uz = hz / (gj + sz)
-    # Pass 2, only when torsion makes c_i/|w_i| differ from 1 by more than ~1e-9 (|u_z r| > 4e-5).
-    if uz * uz * rmax2 > 1.6e-9:
-        sx = 0.0
-        sy = 0.0
-        sz = 0.0
-        for i in range(nt):
-            if tau[i] == 0.0:
-                continue
-            c = 1.0 + ux * ry[i] - uy * rx[i]
-            r2 = rx[i] * rx[i] + ry[i] * ry[i]
-            wn = np.sqrt(uz * uz * r2 + c * c)
-            sx += tau[i] * ry[i] * c / wn
-            sy += tau[i] * rx[i] * c / wn
-            sz += tau[i] * r2 / wn
-        ux = (hx - sx) / ei
-        uy = (hy + sy) / ei
-        uz = hz / (gj + sz)
+        dx = amat[i, 0] - y[0]
+        dyy = amat[i, 1] - y[1]
+        dz = amat[i, 2] - y[2]
+        mx += ti * (dyy * emat[i, 2] - dz * emat[i, 1])
+        my += ti * (dz * emat[i, 0] - dx * emat[i, 2])
+        mz += ti * (dx * emat[i, 1] - dyy * emat[i, 0])
+    wx = y[12] - mx                                     # m = H - tendon moment (world)
+    wy = y[13] - my
+    wz = y[14] - mz
+    ux = (y[3] * wx + y[6] * wy + y[9] * wz) / ei       # u = K^-1 R^T m
+    uy = (y[4] * wx + y[7] * wy + y[10] * wz) / ei
+    uz = (y[5] * wx + y[8] * wy + y[11] * wz) / gj
     # p' = R e3
     dy[0] = y[5]
     dy[1] = y[8]
@@ -105,18 +79,21 @@ def _rhs(y, ei, gj, w, g, ftip, tau, rx, ry, dy):
     dy[12] = -(y[8] * fz - y[11] * fy)
     dy[13] = -(y[11] * fx - y[5] * fz)
     dy[14] = -(y[5] * fy - y[8] * fx)
-    return ok
 
 
 @njit(cache=True)
-def integrate(h0, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, record, pos, rot, hmom):
+def integrate(h0, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry, pos, rot, hmom):
     """RK4 from the clamped base (p = 0, R = I) with H(0) = h0; returns (H(L), ok).
 
     Step k runs over [s_k, s_k + hs[k]] with stiffness/distal mass at its start, midpoint and end in
-    ei3/gj3/w3[k] and the tendon tensions crossing it in tau_steps[k]. With `record`, node poses go
-    to pos (K, 3), rot (K, 3, 3) and hmom (K, 3).
+    ei3/gj3/w3[k], the tendon tensions crossing it in tau_steps[k], and lies in subsegment
+    step_sub[k], whose chord directions (in the frame of its proximal disk) are echord[sub] (m, 3).
+    Node poses go to pos (K, 3), rot (K, 3, 3) and hmom (K, 3) unless pos has a single row (no record;
+    a run-time switch rather than a bool argument, so numba compiles one specialisation, not two).
     """
     n = hs.shape[0]
+    record = pos.shape[0] > 1
+    m = rx.shape[0]
     y = np.zeros(15)
     y[3] = 1.0
     y[7] = 1.0
@@ -129,29 +106,38 @@ def integrate(h0, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, record, pos, rot
     k3 = np.empty(15)
     k4 = np.empty(15)
     yt = np.empty(15)
-    ok = True
+    amat = np.zeros((m, 3))
+    emat = np.zeros((m, 3))
     if record:
         _store(y, 0, pos, rot, hmom)
     for k in range(n):
+        if k == 0 or step_sub[k] != step_sub[k - 1]:
+            # Entering a subsegment at its proximal disk: holes A_i = p + R r_i, chords e_i = R e_loc.
+            sub = step_sub[k]
+            for i in range(m):
+                for r in range(3):
+                    amat[i, r] = y[r] + y[3 + 3 * r] * rx[i] + y[4 + 3 * r] * ry[i]
+                    emat[i, r] = (y[3 + 3 * r] * echord[sub, i, 0] + y[4 + 3 * r] * echord[sub, i, 1]
+                                  + y[5 + 3 * r] * echord[sub, i, 2])
         h = hs[k]
         tau = tau_steps[k]
-        ok &= _rhs(y, ei3[k, 0], gj3[k, 0], w3[k, 0], g, ftip, tau, rx, ry, k1)
+        _rhs(y, ei3[k, 0], gj3[k, 0], w3[k, 0], g, ftip, tau, amat, emat, k1)
         for j in range(15):
             yt[j] = y[j] + 0.5 * h * k1[j]
-        ok &= _rhs(yt, ei3[k, 1], gj3[k, 1], w3[k, 1], g, ftip, tau, rx, ry, k2)
+        _rhs(yt, ei3[k, 1], gj3[k, 1], w3[k, 1], g, ftip, tau, amat, emat, k2)
         for j in range(15):
             yt[j] = y[j] + 0.5 * h * k2[j]
-        ok &= _rhs(yt, ei3[k, 1], gj3[k, 1], w3[k, 1], g, ftip, tau, rx, ry, k3)
+        _rhs(yt, ei3[k, 1], gj3[k, 1], w3[k, 1], g, ftip, tau, amat, emat, k3)
         for j in range(15):
             yt[j] = y[j] + h * k3[j]
-        ok &= _rhs(yt, ei3[k, 2], gj3[k, 2], w3[k, 2], g, ftip, tau, rx, ry, k4)
+        _rhs(yt, ei3[k, 2], gj3[k, 2], w3[k, 2], g, ftip, tau, amat, emat, k4)
         for j in range(15):
             y[j] += h * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) / 6.0
-        if not ok or not np.isfinite(y[12] + y[13] + y[14] + y[0] + y[1] + y[2]):
+        if not np.isfinite(y[12] + y[13] + y[14] + y[0] + y[1] + y[2] + y[3] + y[7] + y[11]):
             return y[12:15].copy(), False
         if record:
             _store(y, k + 1, pos, rot, hmom)
-    return y[12:15].copy(), ok
+    return y[12:15].copy(), True
 
 
 @njit(cache=True)
@@ -164,19 +150,92 @@ def _store(y, k, pos, rot, hmom):
 
 
 @njit(cache=True)
-def _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry):
+def _solve3(a, b):
+    """x = a^-1 b for a 3x3 system by Cramer's rule (no LAPACK: keeps the JIT compile short)."""
+    c00 = a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]
+    c01 = a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]
+    c02 = a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]
+    det = a[0, 0] * c00 + a[0, 1] * c01 + a[0, 2] * c02
+    x = np.empty(3)
+    if det == 0.0:
+        x[:] = np.nan
+        return x
+    inv = np.empty((3, 3))
+    inv[0, 0] = c00
+    inv[1, 0] = c01
+    inv[2, 0] = c02
+    inv[0, 1] = a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]
+    inv[1, 1] = a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]
+    inv[2, 1] = a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]
+    inv[0, 2] = a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]
+    inv[1, 2] = a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]
+    inv[2, 2] = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    for r in range(3):
+        x[r] = (inv[r, 0] * b[0] + inv[r, 1] * b[1] + inv[r, 2] * b[2]) / det
+    return x
+
+
+@njit(cache=True)
+def _least_squares(a, b, k):
+    """argmin |a[:, :k] g - b| for a tall a with small k: regularised normal equations, Gauss-Jordan.
+    (Plain loops, no BLAS/LAPACK: those make numba's compile several times longer.)"""
+    n = a.shape[0]
+    m = np.zeros((k, k))
+    rhs = np.zeros(k)
+    for i in range(k):
+        for j in range(k):
+            acc = 0.0
+            for r in range(n):
+                acc += a[r, i] * a[r, j]
+            m[i, j] = acc
+        acc = 0.0
+        for r in range(n):
+            acc += a[r, i] * b[r]
+        rhs[i] = acc
+    scale = 0.0
+    for i in range(k):
+        scale = max(scale, m[i, i])
+    for i in range(k):
+        m[i, i] += 1e-12 * scale + 1e-300
+    for c in range(k):
+        piv = c
+        for r in range(c + 1, k):
+            if abs(m[r, c]) > abs(m[piv, c]):
+                piv = r
+        if piv != c:
+            for j in range(k):
+                tmp = m[c, j]
+                m[c, j] = m[piv, j]
+                m[piv, j] = tmp
+            tmp = rhs[c]
+            rhs[c] = rhs[piv]
+            rhs[piv] = tmp
+        for r in range(k):
+            if r != c and m[c, c] != 0.0:
+                fct = m[r, c] / m[c, c]
+                for j in range(k):
+                    m[r, j] -= fct * m[c, j]
+                rhs[r] -= fct * rhs[c]
+    out = np.empty(k)
+    for i in range(k):
+        out[i] = rhs[i] / m[i, i] if m[i, i] != 0.0 else 0.0
+    return out
+
+
+@njit(cache=True)
+def _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry):
     """Forward-difference Jacobian of H(L) w.r.t. H(0) into jac; False if an integration failed."""
     dummy_p = np.empty((1, 3))
     dummy_r = np.empty((1, 3, 3))
     for c in range(3):
         xp = x.copy()
         xp[c] += fd_step
-        hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False, dummy_p, dummy_r, dummy_p)
+        hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry, dummy_p, dummy_r, dummy_p)
         sign = 1.0
         if not okp:
             xp[c] = x[c] - fd_step
             sign = -1.0
-            hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
+            hp, okp = integrate(xp, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry,
                                 dummy_p, dummy_r, dummy_p)
             if not okp:
                 return False
@@ -186,7 +245,7 @@ def _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, 
 
 
 @njit(cache=True)
-def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry,
+def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry,
           pos, rot, hmom, jac, jac_valid):
     """Damped quasi-Newton on H(0) so that H(L) = mtip. Returns (H(0), |residual|, iterations, status,
     jac_valid).
@@ -197,15 +256,16 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
     residual norm decreases. With STATUS_OK the recorded poses (pos, rot, hmom) are the solution's.
     """
     x = h0.copy()
-    dummy_p = np.empty((1, 3))
-    dummy_r = np.empty((1, 3, 3))
-    hl, ok = integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False, dummy_p, dummy_r, dummy_p)
+    # The initial and every trial integration record the poses, so the accepted one is in the buffers
+    # on return without an extra integration.
+    hl, ok = integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry, pos, rot, hmom)
     if not ok:
         return x, np.inf, 0, STATUS_INVALID, False
     res = hl - mtip
     norm = np.sqrt(np.sum(res * res))
     it = 0
     status = STATUS_MAX_ITER
+    last_accepted = True
     while it < max_iter:
         if norm <= tol:
             status = STATUS_OK
@@ -213,17 +273,24 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
         it += 1
         fresh = False
         if not jac_valid:
-            if not _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry):
+            if not _fd_jacobian(x, hl, fd_step, jac, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord,
+                                rx, ry):
                 return x, norm, it, STATUS_INVALID, False
             jac_valid = True
             fresh = True
-        dx = np.linalg.solve(jac, -res)
+        dx = _solve3(jac, -res)
+        if not np.isfinite(dx[0] + dx[1] + dx[2]):
+            if fresh:
+                return x, norm, it, STATUS_STALLED, False
+            jac_valid = False
+            continue
         alpha = 1.0
         improved = False
         for _ in range(12 if fresh else 1):
             xt = x + alpha * dx
-            ht, okt = integrate(xt, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, False,
-                                dummy_p, dummy_r, dummy_p)
+            ht, okt = integrate(xt, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry,
+                                pos, rot, hmom)
+            last_accepted = False
             if okt:
                 rt = ht - mtip
                 nt = np.sqrt(np.sum(rt * rt))
@@ -233,7 +300,9 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
                     dr = rt - res
                     den = np.sum(step * step)
                     if den > 0.0:
-                        corr = dr - jac @ step
+                        corr = np.empty(3)
+                        for r in range(3):
+                            corr[r] = dr[r] - (jac[r, 0] * step[0] + jac[r, 1] * step[1] + jac[r, 2] * step[2])
                         for r in range(3):
                             for c in range(3):
                                 jac[r, c] += corr[r] * step[c] / den
@@ -242,6 +311,7 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
                     res = rt
                     norm = nt
                     improved = True
+                    last_accepted = True
                     break
             alpha *= 0.5
         if not improved:
@@ -251,6 +321,165 @@ def shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip, tau_steps
             jac_valid = False
     if norm <= tol:
         status = STATUS_OK
-    if status == STATUS_OK:
-        integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, rx, ry, True, pos, rot, hmom)
+    if status == STATUS_OK and not last_accepted:
+        integrate(x, hs, ei3, gj3, w3, g, ftip, tau_steps, step_sub, echord, rx, ry, pos, rot, hmom)
     return x, norm, it, status, jac_valid
+
+
+# --- Outer loop: tendon chords and friction tensions to a fixed point around the shooting ----------
+# The straight chord of a tendon in a subsegment depends on the pose of the next disk, and the capstan
+# friction at each hole on the angle between consecutive chords (tdcr.physics.friction), so both are
+# unknown until the shape is: this kernel alternates "tensions from chords -> shoot -> chords from the
+# shape", with Anderson mixing of the chord directions (Walker & Ni 2011; memory `memory`), until no
+# chord direction moves by more than `chord_tol`. One call is one equilibrium, with no Python in the loop.
+
+STATUS_CHORDS = 4       # the chord fixed point did not settle within max_passes
+
+
+@njit(cache=True)
+def _frictional_tensions(t_act, tau_prev, mu, chords, rot, disk_nodes, term_sub, tau_out):
+    """Capstan clip from the actuator to the knot (see friction.py), wraps from the chords' world angles."""
+    m = t_act.shape[0]
+    for i in range(m):
+        prev = t_act[i]
+        # direction of the tendon before hole 0: along the base axis (world z of the clamped base)
+        bx = 0.0
+        by = 0.0
+        bz = 1.0
+        for k in range(tau_out.shape[1]):
+            if k >= term_sub[i]:
+                tau_out[i, k] = 0.0
+                continue
+            if mu > 0.0:
+                n = disk_nodes[k]
+                cx = rot[n, 0, 0] * chords[k, i, 0] + rot[n, 0, 1] * chords[k, i, 1] + rot[n, 0, 2] * chords[k, i, 2]
+                cy = rot[n, 1, 0] * chords[k, i, 0] + rot[n, 1, 1] * chords[k, i, 1] + rot[n, 1, 2] * chords[k, i, 2]
+                cz = rot[n, 2, 0] * chords[k, i, 0] + rot[n, 2, 1] * chords[k, i, 1] + rot[n, 2, 2] * chords[k, i, 2]
+                dot = bx * cx + by * cy + bz * cz
+                nrm = np.sqrt((cx * cx + cy * cy + cz * cz) * (bx * bx + by * by + bz * bz))
+                c = min(1.0, max(-1.0, dot / nrm))
+                theta = np.arccos(c)
+                lo = prev * np.exp(-mu * theta)
+                hi = prev * np.exp(mu * theta)
+                cur = min(hi, max(lo, tau_prev[i, k]))
+                bx = cx
+                by = cy
+                bz = cz
+            else:
+                cur = prev
+            tau_out[i, k] = cur
+            prev = cur
+
+
+@njit(cache=True)
+def _chords_of(pos, rot, disk_nodes, rx, ry, out):
+    """Unit chord directions (n_sub, m, 3) between consecutive holes, in the proximal disk's frame."""
+    for k in range(out.shape[0]):
+        a = disk_nodes[k]
+        b = disk_nodes[k + 1]
+        for i in range(rx.shape[0]):
+            d = np.empty(3)
+            for r in range(3):
+                ha = pos[a, r] + rot[a, r, 0] * rx[i] + rot[a, r, 1] * ry[i]
+                hb = pos[b, r] + rot[b, r, 0] * rx[i] + rot[b, r, 1] * ry[i]
+                d[r] = hb - ha
+            nrm = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            for r in range(3):
+                out[k, i, r] = (rot[a, 0, r] * d[0] + rot[a, 1, r] * d[1] + rot[a, 2, r] * d[2]) / nrm
+
+
+@njit(cache=True)
+def equilibrium(h0, chords, t_act, tau_prev, mu, mtip, tol, max_iter, fd_step, chord_tol, max_passes, memory,
+                hs, ei3, gj3, w3, g, ftip, step_sub, crossing, disk_nodes, term_sub, rx, ry,
+                pos, rot, hmom, jac, jac_valid, tau_out):
+    """Returns (H(0), residual, newton_iterations, passes, status, jac_valid); chords/tau_out updated.
+
+    pos/rot hold the previous solution on entry (used for the first pass's wrap angles) and the new
+    one on return. On a status other than STATUS_OK nothing returned is an equilibrium.
+    """
+    n_sub = chords.shape[0]
+    m = chords.shape[1]
+    nx = n_sub * m * 2
+    tau_steps = np.zeros((hs.shape[0], m))
+    new = np.empty((n_sub, m, 3))
+    x = np.empty(nx)
+    for k in range(n_sub):
+        for i in range(m):
+            x[(k * m + i) * 2] = chords[k, i, 0]
+            x[(k * m + i) * 2 + 1] = chords[k, i, 1]
+    dxh = np.zeros((nx, memory))
+    dfh = np.zeros((nx, memory))
+    x_prev = np.zeros(nx)
+    f_prev = np.zeros(nx)
+    nh = 0
+    have_prev = False
+    best = np.inf
+    iters = 0
+    status = STATUS_MAX_ITER
+    res = np.inf
+    for passes in range(1, max_passes + 1):
+        _frictional_tensions(t_act, tau_prev, mu, chords, rot, disk_nodes, term_sub, tau_out)
+        for s in range(hs.shape[0]):
+            for i in range(m):
+                tau_steps[s, i] = tau_out[i, step_sub[s]] if crossing[s, i] else 0.0
+        h0, res, it, status, jac_valid = shoot(h0, mtip, tol, max_iter, fd_step, hs, ei3, gj3, w3, g, ftip,
+                                               tau_steps, step_sub, chords, rx, ry, pos, rot, hmom, jac,
+                                               jac_valid)
+        iters += it
+        if status != STATUS_OK:
+            return h0, res, iters, passes, status, jac_valid
+        _chords_of(pos, rot, disk_nodes, rx, ry, new)
+        f = np.empty(nx)
+        move = 0.0
+        for k in range(n_sub):
+            for i in range(m):
+                for c in range(2):
+                    j = (k * m + i) * 2 + c
+                    f[j] = new[k, i, c] - x[j]
+                    move = max(move, abs(f[j]))
+        if move < chord_tol:
+            for k in range(n_sub):
+                for i in range(m):
+                    for c in range(3):
+                        chords[k, i, c] = new[k, i, c]
+            return h0, res, iters, passes, STATUS_OK, jac_valid
+        if move > 0.9 * best:                # Anderson stagnates: restart the history
+            nh = 0
+            have_prev = False
+        best = min(best, move)
+        if have_prev:
+            if nh == memory:                 # drop the oldest column
+                for c in range(memory - 1):
+                    for j in range(nx):
+                        dxh[j, c] = dxh[j, c + 1]
+                        dfh[j, c] = dfh[j, c + 1]
+                nh -= 1
+            for j in range(nx):
+                dxh[j, nh] = x[j] - x_prev[j]
+                dfh[j, nh] = f[j] - f_prev[j]
+            nh += 1
+        for j in range(nx):
+            x_prev[j] = x[j]
+            f_prev[j] = f[j]
+        have_prev = True
+        if nh > 0:
+            gamma = _least_squares(dfh, f, nh)
+            for j in range(nx):
+                acc = 0.0
+                for c in range(nh):
+                    acc += (dxh[j, c] + dfh[j, c]) * gamma[c]
+                x[j] = x[j] + f[j] - acc
+        else:
+            for j in range(nx):
+                x[j] += f[j]
+        for k in range(n_sub):
+            for i in range(m):
+                a = x[(k * m + i) * 2]
+                b = x[(k * m + i) * 2 + 1]
+                zz = 1.0 - a * a - b * b
+                if zz <= 0.0:                # a chord would turn backwards: outside the robot's range
+                    return h0, res, iters, passes, STATUS_INVALID, jac_valid
+                chords[k, i, 0] = a
+                chords[k, i, 1] = b
+                chords[k, i, 2] = np.sqrt(zz)
+    return h0, res, iters, max_passes, STATUS_CHORDS, jac_valid

@@ -12,6 +12,10 @@ bound otherwise: walking from the actuator towards the knot,
 with tau_{-1} the actuator-side tension (what the load cell measures). When the tendon is pulled the
 lower bound binds (less tension reaches the knot); when it is released the upper bound binds (the knot
 keeps more): a pull-and-release cycle traces a hysteresis loop. mu = 0 gives tau_k = tau_{-1}.
+
+The twin evaluates this law inside the compiled equilibrium loop (cosserat.equilibrium), because
+the wrap angles depend on the shape; `TendonFriction.propose` is the same law in NumPy, the reference
+the tests hold the kernel to.
 """
 
 from __future__ import annotations
@@ -79,6 +83,13 @@ class TendonFriction:
             out[:, k] = cur
             prev = cur
         return out * self._mask, state
+
+    def classify(self, tau: np.ndarray) -> np.ndarray:
+        """PULL / STICK / RELEASE per tendon, from how the first piece's tension moved."""
+        if self.tau is None:
+            return np.zeros(len(tau), dtype=int)
+        d = np.asarray(tau)[:, 0] - self.tau[:, 0]
+        return np.where(d > 1e-9, PULL, np.where(d < -1e-9, RELEASE, STICK)).astype(int)
 
     def commit(self, tau: np.ndarray, state: np.ndarray) -> None:
         self.tau = np.array(tau, dtype=float)

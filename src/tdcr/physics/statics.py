@@ -13,17 +13,22 @@ from tdcr.physics.rod import STEPS_PER_PIECE, RodGrid, build_grid
 
 # Boundary-condition tolerance on |H(L) - M_tip| [N m]: absolute part plus a part relative to the
 # load scale (tendon moments, tip force and weight times the length), so a metal rod or a large load
-# is held to the same relative accuracy. 1e-10 N m on the TPU robot is < 1e-8 rad/m of curvature.
+# is held to the same relative accuracy. 1e-10 N m on the TPU robot is < 1e-6 rad/m of curvature.
 ATOL = 1e-10
 RTOL = 1e-9
 MAX_ITER = 30
-# Load steps tried when a direct Newton solve fails (continuation from the last good solution).
-CONTINUATION_STEPS = (2, 4, 8, 16)
+# Fixed point on the tendon chord directions (they depend on the next disk's pose): stop when no
+# chord direction moves by more than CHORD_TOL between passes (1e-7 rad: ~3e-8 m at the tip).
+CHORD_TOL = 1e-7
+MAX_CHORD_PASSES = 60
+ANDERSON_MEMORY = 5
+# Load steps tried, from the straight robot, when a warm-started solve fails (continuation).
+CONTINUATION_STEPS = (4, 16)
 
-_STATUS = {cosserat.STATUS_MAX_ITER: "did not converge within the iteration limit",
-           cosserat.STATUS_INVALID: "left the physical region (a tendon would cross the backbone axis, "
-                                    "or the integration produced NaN)",
-           cosserat.STATUS_STALLED: "stalled (the line search could not reduce the residual)"}
+_STATUS = {cosserat.STATUS_MAX_ITER: "did not converge within the Newton iteration limit",
+           cosserat.STATUS_INVALID: "left the robot's range (NaN, or a tendon chord turning backwards)",
+           cosserat.STATUS_STALLED: "stalled (the line search could not reduce the residual)",
+           cosserat.STATUS_CHORDS: f"did not settle the tendon chords within {MAX_CHORD_PASSES} passes"}
 
 
 @dataclass(frozen=True)
@@ -35,9 +40,12 @@ class Shape:
     rotations: np.ndarray      # (K, 3, 3) body frames (columns: x, y, tangent)
     moment_h: np.ndarray       # (K, 3) N m, moment of the distal external loads about p(s)
     h0: np.ndarray             # (3,) N m, the shooting unknown (warm start for the next solve)
+    chords: np.ndarray         # (n_sub, m, 3) tendon chord directions, proximal-disk frame
+    tau: np.ndarray            # (m, n_sub) N, tension of each tendon in each subsegment
     residual: float            # N m, |H(L) - M_tip| at the solution
     tolerance: float           # N m, the tolerance it met
-    iterations: int
+    iterations: int            # Newton iterations, summed over the chord passes
+    chord_passes: int
     segment_end_nodes: np.ndarray
 
     @property
@@ -52,17 +60,18 @@ class Shape:
 
 
 class StaticModel:
-    """Solves the robot's statics. `tau_sub` (m, n_sub) [N] is each tendon's tension in each subsegment.
+    """Solves the robot's statics for actuator-side tendon tensions, with optional capstan friction.
 
-    Subsegment k spans disk k (k = 0 is the base) to disk k + 1; entries past a tendon's termination
-    are ignored. Friction lives outside (tdcr.physics.friction) and only shapes `tau_sub`.
+    Subsegment k spans disk k (k = 0 is the base) to disk k + 1. The buffers of the last solution
+    are kept for warm starts; one instance serves one thread.
     """
 
     def __init__(self, robot: RobotDescription, *, steps_per_piece: int = STEPS_PER_PIECE,
-                 max_iter: int = MAX_ITER) -> None:
+                 max_iter: int = MAX_ITER, max_passes: int = MAX_CHORD_PASSES) -> None:
         self.robot = robot
         self.grid: RodGrid = build_grid(robot, steps_per_piece=steps_per_piece)
         self.max_iter = int(max_iter)
+        self.max_passes = int(max_passes)
         g = self.grid
         k = len(g.s)
         self._pos = np.zeros((k, 3))
@@ -77,75 +86,99 @@ class StaticModel:
     def n_sub(self) -> int:
         return self.grid.n_sub
 
-    def uniform_tensions(self, tensions: np.ndarray) -> np.ndarray:
-        """(m,) tensions -> (m, n_sub) tau_sub without friction (same tension everywhere)."""
-        t = np.asarray(tensions, dtype=float)
-        return np.repeat(t[:, None], self.n_sub, axis=1)
+    @property
+    def n_tendons(self) -> int:
+        return len(self.grid.rx)
 
-    def _tau_steps(self, tau_sub: np.ndarray) -> np.ndarray:
-        g = self.grid
-        return np.ascontiguousarray(tau_sub[:, g.step_sub].T * g.crossing)
+    def straight_chords(self) -> np.ndarray:
+        """Chord directions of the undeformed robot (all along the axis), (n_sub, m, 3)."""
+        e = np.zeros((self.n_sub, self.n_tendons, 3))
+        e[:, :, 2] = 1.0
+        return e
 
-    def _tolerance(self, tau_sub: np.ndarray, ftip: np.ndarray, mtip: np.ndarray) -> float:
+    def _tolerance(self, t_act: np.ndarray, ftip: np.ndarray, mtip: np.ndarray) -> float:
         g = self.grid
-        scale = (float(np.max(tau_sub, axis=1) @ self._r) + float(np.linalg.norm(ftip)) * g.length
+        scale = (float(t_act @ self._r) + float(np.linalg.norm(ftip)) * g.length
                  + g.total_mass * float(np.linalg.norm(g.gravity)) * g.length + float(np.linalg.norm(mtip)))
         return ATOL + RTOL * scale
 
-    def solve(self, tau_sub: np.ndarray, *, payload_kg: float = 0.0, tip_force: np.ndarray | None = None,
-              tip_moment: np.ndarray | None = None, guess: np.ndarray | None = None) -> Shape:
-        """Equilibrium for the tensions and tip loads; raises PhysicsError if it cannot be found.
+    def solve(self, tensions: np.ndarray, *, payload_kg: float = 0.0, tip_force: np.ndarray | None = None,
+              tip_moment: np.ndarray | None = None, warm: Shape | None = None, mu: float = 0.0,
+              tau_prev: np.ndarray | None = None) -> Shape:
+        """Equilibrium for actuator-side `tensions` (m,) [N] and tip loads; raises PhysicsError if none.
 
-        `guess` is the previous Shape.h0 (warm start). If a direct Newton solve fails, the load is
-        applied again in 2, 4, 8, 16 steps from zero (continuation) before giving up.
+        With `mu` > 0 the tension drops at each hole by the capstan law, starting from the previous
+        distribution `tau_prev` (m, n_sub) (stick/pull/release, see tdcr.physics.friction); without
+        history pass None (relaxed: uniform). `warm` (the previous Shape) warm-starts everything; if
+        that fails, the load is re-applied from the straight robot in steps (continuation).
         """
-        tau_sub = np.asarray(tau_sub, dtype=float)
-        if tau_sub.shape != (len(self.grid.rx), self.n_sub):
-            raise PhysicsError(f"tau_sub must have shape {(len(self.grid.rx), self.n_sub)}, got {tau_sub.shape}")
-        if not np.isfinite(tau_sub).all() or (tau_sub < 0).any():
-            raise PhysicsError("tendon tensions must be finite and non-negative (a tendon cannot push)")
-        if payload_kg < 0 or not np.isfinite(payload_kg):
+        t = np.asarray(tensions, dtype=float)
+        if t.shape != (self.n_tendons,):
+            raise PhysicsError(f"expected {self.n_tendons} tendon tensions, got shape {t.shape}")
+        if not np.isfinite(t).all() or (t < 0).any():
+            raise PhysicsError(f"tendon tensions must be finite and >= 0 N (a tendon cannot push), got {t.tolist()}")
+        if not np.isfinite(payload_kg) or payload_kg < 0:
             raise PhysicsError(f"payload must be a finite mass >= 0 kg, got {payload_kg}")
         ftip = np.zeros(3) if tip_force is None else np.asarray(tip_force, dtype=float).reshape(3)
-        ftip = ftip + payload_kg * self.grid.gravity
         mtip = np.zeros(3) if tip_moment is None else np.asarray(tip_moment, dtype=float).reshape(3)
-        tol = self._tolerance(tau_sub, ftip, mtip)
-        h0 = np.zeros(3) if guess is None else np.asarray(guess, dtype=float).copy()
-        out = self._shoot(h0, tau_sub, ftip, mtip, tol)
-        if out is None:
-            out = self._continuation(tau_sub, ftip, mtip, tol)
-        return out
+        if not (np.isfinite(ftip).all() and np.isfinite(mtip).all()):
+            raise PhysicsError(f"tip force/moment must be finite, got {ftip.tolist()} / {mtip.tolist()}")
+        ftip = ftip + payload_kg * self.grid.gravity
+        prev = np.repeat(t[:, None], self.n_sub, axis=1) if tau_prev is None else np.asarray(tau_prev, float)
+        tol = self._tolerance(t, ftip, mtip)
+        if warm is not None:
+            shape = self._run(warm.h0, warm.chords, warm.positions, warm.rotations, t, prev, mu, ftip, mtip, tol)
+            if shape is not None:
+                return shape
+        return self._continuation(t, prev, mu, ftip, mtip, tol)
 
-    def _shoot(self, h0, tau_sub, ftip, mtip, tol) -> Shape | None:
+    def _run(self, h0, chords, pos, rot, t, prev, mu, ftip, mtip, tol) -> Shape | None:
         g = self.grid
+        chords = np.array(chords, dtype=float)
+        self._pos[:] = pos
+        self._rot[:] = rot
+        tau = np.zeros((self.n_tendons, self.n_sub))
         fd = 1e-6 * max((tol - ATOL) / RTOL, 1e-4)     # finite-difference step ~1e-6 of the load scale
-        x, res, it, status, jac_ok = cosserat.shoot(
-            h0, mtip, tol, self.max_iter, fd, g.hs, g.ei3, g.gj3, g.w3, g.gravity, ftip,
-            self._tau_steps(tau_sub), g.rx, g.ry, self._pos, self._rot, self._hm, self._jac, self._jac_valid)
-        self._jac_valid = bool(jac_ok) and np.isfinite(self._jac).all()
+        x, res, it, passes, status, jac_ok = cosserat.equilibrium(
+            np.asarray(h0, dtype=float).copy(), chords, t, np.ascontiguousarray(prev), float(mu), mtip, tol,
+            self.max_iter, fd, CHORD_TOL, self.max_passes, ANDERSON_MEMORY, g.hs, g.ei3, g.gj3, g.w3,
+            g.gravity, ftip, g.step_sub, g.crossing, g.disk_nodes, g.term_sub, g.rx, g.ry,
+            self._pos, self._rot, self._hm, self._jac, self._jac_valid, tau)
+        self._jac_valid = bool(jac_ok) and bool(np.isfinite(self._jac).all())
         self.last_status = int(status)
         if status != cosserat.STATUS_OK:
             return None
         return Shape(s=g.s, positions=self._pos.copy(), rotations=self._rot.copy(), moment_h=self._hm.copy(),
-                     h0=x, residual=float(res), tolerance=tol, iterations=int(it),
-                     segment_end_nodes=g.segment_end_nodes)
+                     h0=x, chords=chords, tau=tau, residual=float(res), tolerance=tol, iterations=int(it),
+                     chord_passes=int(passes), segment_end_nodes=g.segment_end_nodes)
 
-    def _continuation(self, tau_sub, ftip, mtip, tol) -> Shape:
+    def _straight(self) -> tuple[np.ndarray, np.ndarray]:
+        g = self.grid
+        pos = np.zeros((len(g.s), 3))
+        pos[:, 2] = g.s
+        return pos, np.repeat(np.eye(3)[None], len(g.s), axis=0)
+
+    def _continuation(self, t, prev, mu, ftip, mtip, tol) -> Shape:
+        pos, rot = self._straight()
+        shape = self._run(np.zeros(3), self.straight_chords(), pos, rot, t, prev, mu, ftip, mtip, tol)
+        if shape is not None:
+            return shape
         for n in CONTINUATION_STEPS:
-            h0 = np.zeros(3)
             shape = None
+            h0, chords, (pos, rot) = np.zeros(3), self.straight_chords(), self._straight()
             for k in range(1, n + 1):
                 a = k / n
-                shape = self._shoot(h0, a * tau_sub, a * ftip, a * mtip,
-                                    tol if k == n else self._tolerance(a * tau_sub, a * ftip, a * mtip))
+                self._jac_valid = False
+                shape = self._run(h0, chords, pos, rot, a * t, a * prev, mu, a * ftip, a * mtip,
+                                  tol if k == n else self._tolerance(a * t, a * ftip, a * mtip))
                 if shape is None:
                     break
-                h0 = shape.h0
+                h0, chords, pos, rot = shape.h0, shape.chords, shape.positions, shape.rotations
             if shape is not None:
                 return shape
         reason = _STATUS.get(self.last_status, f"failed (status {self.last_status})")
         raise PhysicsError(
-            f"the rod statics {reason}, also with load continuation in up to {CONTINUATION_STEPS[-1]} "
-            f"steps (max tension {float(tau_sub.max()):.3g} N, tip force {np.round(ftip, 4).tolist()} N). "
-            "Check the tensions and tip load are within the robot's range, or that the description "
-            "(modulus, diameters, pitch radius) is physical.")
+            f"the rod statics {reason}, also with load continuation in up to {CONTINUATION_STEPS[-1]} steps "
+            f"(max tension {float(t.max()):.3g} N, tip force {np.round(ftip, 4).tolist()} N). Check that the "
+            "tensions and tip load are within the robot's range and the description (modulus, diameters, "
+            "pitch radius) is physical.")

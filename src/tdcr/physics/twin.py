@@ -9,13 +9,8 @@ import numpy as np
 
 from tdcr.description import RobotDescription
 from tdcr.errors import PhysicsError
-from tdcr.physics.friction import TendonFriction, wrap_angles
+from tdcr.physics.friction import TendonFriction
 from tdcr.physics.statics import Shape, StaticModel
-
-# Friction and shape are coupled through the wrap angles; iterate until the tension distribution moves
-# less than this [N] (usually one pass with the previous sample's wrap angles, then one check).
-FRICTION_TOL = 1e-4
-FRICTION_PASSES = 4
 
 
 @dataclass(frozen=True)
@@ -53,7 +48,6 @@ class DigitalTwin:
         self._payload = 0.0
         self.set_payload(payload_kg)
         self._shape: Shape | None = None
-        self._wraps = np.zeros((robot.n_tendons, g.n_sub))
         self.state: TwinState | None = None
 
     @property
@@ -71,7 +65,6 @@ class DigitalTwin:
         with self._lock:
             self.friction.reset()
             self._shape = None
-            self._wraps[:] = 0.0
             self.state = None
 
     def update(self, tensions: np.ndarray) -> TwinState:
@@ -88,25 +81,15 @@ class DigitalTwin:
 
     def _update(self, t: np.ndarray) -> TwinState:
         g = self.model.grid
-        wraps = self._wraps
-        guess = None if self._shape is None else self._shape.h0
-        tau, fstate = self.friction.propose(t, wraps)
-        shape = self.model.solve(tau, payload_kg=self._payload, guess=guess)
-        if self.friction.mu > 0.0:
-            for _ in range(FRICTION_PASSES):
-                wraps = wrap_angles(shape.positions, shape.rotations, g.disk_nodes, g.rx, g.ry)
-                tau_new, fstate = self.friction.propose(t, wraps)
-                if np.max(np.abs(tau_new - tau)) < FRICTION_TOL:
-                    break
-                tau = tau_new
-                shape = self.model.solve(tau, payload_kg=self._payload, guess=shape.h0)
-        self.friction.commit(tau, fstate)
-        self._wraps = wraps
+        fr = self.friction
+        shape = self.model.solve(t, payload_kg=self._payload, warm=self._shape, mu=fr.mu, tau_prev=fr.tau)
+        fstate = fr.classify(shape.tau)
+        fr.commit(shape.tau, fstate)
         self._shape = shape
         tips = shape.tips
-        knot = tau[np.arange(len(t)), g.term_sub - 1]
+        knot = shape.tau[np.arange(len(t)), g.term_sub - 1]
         self.state = TwinState(
             proximal_tip=tips[0].copy(), distal_tip=tips[-1].copy(), backbone=shape.positions,
             rotations=shape.rotations, s=shape.s, residual=shape.residual, tensions=t.copy(),
-            knot_tensions=knot, friction_state=fstate.copy(), iterations=shape.iterations)
+            knot_tensions=knot, friction_state=fstate, iterations=shape.iterations)
         return self.state
