@@ -10,6 +10,7 @@ see docs/estimation.md) and /diagnostics. Parameters: see `EstimatorNode.__init_
 from __future__ import annotations
 
 import math
+import struct
 import sys
 import time
 
@@ -24,6 +25,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
+from rclpy.serialization import serialize_message
+
 from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips, to_time
 from tdcr.nodes.runner import run
 from tdcr.paths import models_dir
@@ -39,6 +42,38 @@ def _color(rgba) -> ColorRGBA:
 
 def _point(p) -> Point:
     return Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+
+
+class RawPoseArray:
+    """PoseArray [proximal, distal] serialized once, then only stamp and positions patched per estimate.
+
+    Building PoseArray/Pose objects costs ~50 us a message in rclpy, more than the fused network; at
+    1 kHz input that decides whether the node keeps up. The offsets are found in a template
+    serialized by rclpy itself (sentinel values), so the bytes are exactly what rclpy would send.
+    """
+
+    def __init__(self, frame_id: str, n_points: int = 2) -> None:
+        sentinels = [1.0e-300 * (k + 3) for k in range(3 * n_points)]
+        msg = PoseArray()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5EC5EC5, 0x0A5EC5EC
+        msg.header.frame_id = frame_id
+        for k in range(n_points):
+            pose = Pose()
+            pose.position.x, pose.position.y, pose.position.z = sentinels[3 * k:3 * k + 3]
+            pose.orientation.w = 1.0
+            msg.poses.append(pose)
+        self.template = bytes(serialize_message(msg))
+        self._stamp = self.template.find(struct.pack("<iI", 0x5EC5EC5, 0x0A5EC5EC))
+        self._points = [self.template.find(struct.pack("<d", sentinels[3 * k])) for k in range(n_points)]
+        if self._stamp < 0 or min(self._points) < 0:
+            raise RuntimeError("cannot locate the PoseArray fields in its serialized form")
+        self._buf = bytearray(self.template)
+
+    def serialize(self, sec: int, nanosec: int, points: np.ndarray) -> bytes:
+        struct.pack_into("<iI", self._buf, self._stamp, sec, nanosec)
+        for off, p in zip(self._points, points):
+            struct.pack_into("<3d", self._buf, off, float(p[0]), float(p[1]), float(p[2]))
+        return bytes(self._buf)
 
 
 class EstimatorNode(Node):
@@ -75,6 +110,7 @@ class EstimatorNode(Node):
                               tension_max=robot.limits.tension_max, margin=margin)
         self.core = Estimator(self.predictor, inputs, accuracy=self.accuracy)
         self.frame_id = robot.frames.base
+        self._raw_tips = RawPoseArray(self.frame_id)
         diameters = [d for _, d in robot.backbone_profile]
         self._sphere = max(diameters)        # marker sizes from the robot: tip spheres as the disks
         self._line = min(diameters)
@@ -103,15 +139,8 @@ class EstimatorNode(Node):
         if isinstance(result, Rejection):
             self.get_logger().warning(f"tension rejected: {result}", throttle_duration_sec=2.0)
             return
-        out = PoseArray()
-        out.header.stamp = msg.header.stamp            # exactly the input's stamp (no float round trip)
-        out.header.frame_id = self.frame_id
-        for p in result.tips:
-            pose = Pose()
-            pose.position.x, pose.position.y, pose.position.z = (float(v) for v in p)
-            pose.orientation.w = 1.0
-            out.poses.append(pose)
-        self.tips_pub.publish(out)
+        # exactly the input's stamp (no float round trip), published as serialized bytes (RawPoseArray)
+        self.tips_pub.publish(self._raw_tips.serialize(msg.header.stamp.sec, msg.header.stamp.nanosec, result.tips))
         self._last_est = result
         now = time.monotonic()
         if now - self._last_marker >= self._marker_period:

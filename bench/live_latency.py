@@ -1,0 +1,254 @@
+"""Live estimation latency: tension stamp -> estimate received, cross-process, next to a bare relay node.
+
+Three processes besides this one: the estimator node (tdcr.nodes.estimator, fused fast path) and a bare
+relay node (this script with --relay: JointState in, PoseArray with the same stamp out, no checks, no
+model): the floor of merely receiving and republishing in Python rclpy. This process publishes
+/tdcr/tendon/tension stamped with the wall clock (the nodes' clock) and receives both outputs raw (the
+stamp is read from the CDR bytes, so the sink adds as little as possible).
+
+Phase 1: 120 Hz (the mocap rate) for --seconds (default 300 = 5 min): p50/p99/max latency and drops.
+Phase 2: 1 kHz for --fast-seconds (default 30): per-second median latency and its trend; a growing
+backlog shows as a positive trend and as drops.
+Model: --model, else models/gaanet.pt, else a seeded untrained GAANet artefact (the paper architecture;
+inference time does not depend on the weights).
+Run: `nice python bench/live_latency.py [--quick]`; ends with one JSON line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve()
+RELAY_TOPIC = "/bench/relay/tips"
+
+
+def relay() -> int:
+    """The floor: a bare rclpy node that republishes each tension message as a PoseArray, same stamp."""
+    import rclpy
+    from geometry_msgs.msg import Pose, PoseArray
+    from sensor_msgs.msg import JointState
+
+    from tdcr.description import load_robot
+    from tdcr.nodes.common import SENSOR_QOS
+    from tdcr.nodes.runner import run
+
+    robot = load_robot()
+
+    def build():
+        node = rclpy.create_node("bench_relay")
+        pub = node.create_publisher(PoseArray, RELAY_TOPIC, SENSOR_QOS)
+
+        def cb(msg: JointState) -> None:
+            out = PoseArray()
+            out.header.stamp = msg.header.stamp
+            out.header.frame_id = robot.frames.base
+            for _ in range(2):
+                p = Pose()
+                p.orientation.w = 1.0
+                out.poses.append(p)
+            pub.publish(out)
+
+        node.create_subscription(JointState, robot.topics.tension, cb, SENSOR_QOS)
+        return [node]
+
+    return run(build, argv=["bench_relay"])
+
+
+def default_model(tmp: Path) -> tuple[Path, str]:
+    from tdcr.paths import models_dir
+
+    shipped = models_dir() / "gaanet.pt"
+    if shipped.is_file():
+        return shipped, "shipped models/gaanet.pt"
+    import torch
+
+    from tdcr.description import load_robot
+    from tdcr.learning.artifact import save_artifact
+    from tdcr.learning.data import Normaliser
+    from tdcr.learning.gaanet import GAANet, GAANetConfig
+
+    robot = load_robot()
+    torch.manual_seed(0)
+    cfg = GAANetConfig()
+    rng = np.random.default_rng(0)
+    norm = Normaliser.fit(rng.uniform(0, 4.9, (100, 6)), rng.normal(0, 0.05, (100, 2, 3)))
+    path = save_artifact(tmp / "gaanet.pt", kind="gaanet", config=cfg.to_dict(), module=GAANet(cfg).eval(),
+                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot)
+    return path, "seeded untrained GAANet (paper architecture; no models/gaanet.pt yet)"
+
+
+class Sink:
+    """Receives an output topic raw; latency = arrival wall time - header stamp (bytes 4..12 of the CDR)."""
+
+    def __init__(self) -> None:
+        self.arrival: dict[int, float] = {}
+
+    def __call__(self, raw: bytes) -> None:
+        now = time.time()
+        sec, nsec = struct.unpack_from("<iI", raw, 4)
+        self.arrival[sec * 1_000_000_000 + nsec] = now
+
+
+def stats(sent: list[tuple[int, float]], sink: Sink) -> dict:
+    lat = np.array([sink.arrival[s] - s / 1e9 for s, _ in sent if s in sink.arrival]) * 1e3
+    drops = len(sent) - len(lat)
+    if not len(lat):
+        return {"received": 0, "drops": drops}
+    return {"received": int(len(lat)), "drops": int(drops), "p50_ms": round(float(np.percentile(lat, 50)), 3),
+            "p99_ms": round(float(np.percentile(lat, 99)), 3), "max_ms": round(float(lat.max()), 3)}
+
+
+def trend(sent: list[tuple[int, float]], sink: Sink) -> dict:
+    """Per-second median latency over the phase and its linear trend [ms per s]: > 0 means backlog grows."""
+    t0 = sent[0][0] / 1e9
+    by_sec: dict[int, list[float]] = {}
+    for s, _ in sent:
+        if s in sink.arrival:
+            by_sec.setdefault(int(s / 1e9 - t0), []).append((sink.arrival[s] - s / 1e9) * 1e3)
+    secs = sorted(by_sec)
+    med = [float(np.median(by_sec[k])) for k in secs]
+    slope = float(np.polyfit(secs, med, 1)[0]) if len(secs) >= 3 else float("nan")
+    return {"median_ms_first_s": round(med[0], 3) if med else None, "median_ms_last_s": round(med[-1], 3) if med else None,
+            "trend_ms_per_s": round(slope, 4)}
+
+
+def publish_phase(pub, template: bytearray, rate: float, seconds: float, stop: threading.Event) -> list:
+    """Publish at `rate` on an absolute schedule, stamp = wall time at publish; returns [(stamp ns, t)]."""
+    sent = []
+    period = 1.0 / rate
+    t0 = time.monotonic()
+    k = 0
+    while not stop.is_set():
+        due = t0 + k * period
+        if due - t0 >= seconds:
+            break
+        wait = due - time.monotonic()
+        if wait > 0:
+            time.sleep(wait)
+        now = time.time_ns()
+        struct.pack_into("<iI", template, 4, now // 1_000_000_000, now % 1_000_000_000)
+        pub.publish(bytes(template))
+        sent.append((now, time.monotonic()))
+        k += 1
+    return sent
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--relay", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--seconds", type=float, default=300.0, help="120 Hz phase length (default 300 s)")
+    ap.add_argument("--fast-seconds", type=float, default=30.0, help="1 kHz phase length (default 30 s)")
+    ap.add_argument("--quick", action="store_true", help="20 s at 120 Hz and 8 s at 1 kHz")
+    ap.add_argument("--model", type=Path, default=None)
+    ap.add_argument("--domain-id", type=int, default=None)
+    args = ap.parse_args()
+    if args.relay:
+        return relay()
+    if args.quick:
+        args.seconds, args.fast_seconds = 20.0, 8.0
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    os.environ["ROS_DOMAIN_ID"] = str(args.domain_id if args.domain_id is not None else 150 + os.getpid() % 50)
+    os.environ["PYTHONUNBUFFERED"] = "1"
+
+    import rclpy
+    from geometry_msgs.msg import PoseArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from tdcr.description import load_robot
+    from tdcr.nodes.common import SENSOR_QOS, joint_state
+
+    robot = load_robot()
+    tmp = Path(tempfile.mkdtemp(prefix="live-latency-"))
+    model, model_note = (args.model, str(args.model)) if args.model else default_model(tmp)
+    logs = {name: open(tmp / f"{name}.log", "w") for name in ("estimator", "relay")}
+    procs = {
+        "estimator": subprocess.Popen([sys.executable, "-m", "tdcr.nodes.estimator", "--ros-args", "-p",
+                                       f"model:={model}"], stdout=logs["estimator"], stderr=subprocess.STDOUT),
+        "relay": subprocess.Popen([sys.executable, str(HERE), "--relay"], stdout=logs["relay"],
+                                  stderr=subprocess.STDOUT),
+    }
+    rclpy.init()
+    node = rclpy.create_node("bench_source")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    est_sink, relay_sink = Sink(), Sink()
+    node.create_subscription(PoseArray, robot.topics.estimate_tips, est_sink, SENSOR_QOS, raw=True)
+    node.create_subscription(PoseArray, RELAY_TOPIC, relay_sink, SENSOR_QOS, raw=True)
+    pub = node.create_publisher(JointState, robot.topics.tension, SENSOR_QOS)
+    template = bytearray(serialize_message(joint_state(0.0, robot.tendon_names, effort=[2.0] * robot.n_tendons)))
+    result: dict = {"bench": "live_latency", "model": model_note}
+    try:
+        deadline = time.monotonic() + 90
+        while not (pub.get_subscription_count() >= 2 and node.count_publishers(robot.topics.estimate_tips) >= 1
+                   and node.count_publishers(RELAY_TOPIC) >= 1):
+            if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
+                raise RuntimeError(f"nodes did not come up; logs in {tmp}")
+            executor.spin_once(timeout_sec=0.1)
+        for _ in range(20):
+            executor.spin_once(timeout_sec=0.05)
+        stop = threading.Event()
+
+        def spin() -> None:
+            while not stop.is_set():
+                executor.spin_once(timeout_sec=0.05)
+
+        spinner = threading.Thread(target=spin, daemon=True)
+        spinner.start()
+        phases = {}
+        for name, rate, seconds in (("hz120", robot.mocap.rate, args.seconds), ("hz1000", 1000.0, args.fast_seconds)):
+            print(f"[live_latency] {name}: {rate:.0f} Hz for {seconds:.0f} s ...", flush=True)
+            sent = publish_phase(pub, template, rate, seconds, threading.Event())
+            time.sleep(2.0)   # grace for the last messages
+            phases[name] = (rate, sent)
+        stop.set()
+        spinner.join(2.0)
+        for name, (rate, sent) in phases.items():
+            est, rel = stats(sent, est_sink), stats(sent, relay_sink)
+            entry = {"rate_hz": rate, "sent": len(sent), "estimator": est, "relay": rel}
+            if "p50_ms" in est and "p50_ms" in rel:
+                entry["p50_over_relay"] = round(est["p50_ms"] / rel["p50_ms"], 2)
+                entry["p99_over_relay"] = round(est["p99_ms"] / rel["p99_ms"], 2)
+            if name == "hz1000":
+                entry["estimator"].update(trend(sent, est_sink))
+                entry["relay"].update(trend(sent, relay_sink))
+                e = entry["estimator"]
+                entry["backlog_growing"] = bool(e.get("drops", 0) > 0.001 * len(sent) or e.get("trend_ms_per_s", 0) > 1.0)
+            result[name] = entry
+            print(f"[live_latency] {name}: sent {len(sent)}")
+            for who in ("estimator", "relay"):
+                s = entry[who]
+                print(f"    {who:9s} received {s.get('received', 0):6d} drops {s.get('drops', 0):5d}  "
+                      f"p50 {s.get('p50_ms', float('nan')):7.2f} ms  p99 {s.get('p99_ms', float('nan')):7.2f} ms  "
+                      f"max {s.get('max_ms', float('nan')):8.2f} ms"
+                      + (f"  trend {s['trend_ms_per_s']:+.3f} ms/s" if "trend_ms_per_s" in s else ""))
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in procs.values():
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        node.destroy_node()
+        rclpy.shutdown()
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
