@@ -86,3 +86,13 @@ def test_sequence_gaps_wrap_at_the_counter_modulus():
     assert q.missing == 2 and q.gaps == 1
     q.add(5)
     assert q.repeats == 1
+
+
+def test_a_late_publisher_that_catches_up_is_no_loss():
+    g = StampGaps(period=DAQ)
+    for t in [0, 1, 2, 4.6, 4.8, 5, 6]:     # sample 3 published late, then a burst: nothing lost
+        g.add(t * DAQ)
+    assert g.missing == 0 and g.bunched == 2
+    for t in [8, 9]:                        # sample 7 really lost
+        g.add(t * DAQ)
+    assert g.missing == 1

@@ -78,7 +78,8 @@ def _missing(stamps: np.ndarray, period: float) -> int:
         return 0
     dt = np.diff(np.sort(stamps))
     big = dt[dt > 1.5 * period]
-    return int(np.maximum(1, np.round(big / period) - 1).sum())
+    raw = int(np.maximum(1, np.round(big / period) - 1).sum())
+    return max(0, raw - int((dt < 0.5 * period).sum()))     # late-then-bunched is no loss (gaps.StampGaps)
 
 
 def _skews(pair_t: np.ndarray, tension_t: np.ndarray) -> np.ndarray:
