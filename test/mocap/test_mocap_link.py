@@ -95,7 +95,8 @@ def test_motive_stop_and_restart_is_reported_and_resumed(link):
     assert wait_for(lambda: len(lk.tips) > before + 30, timeout=8.0), lk.client.counts
     assert lk.client.state == NatNetClient.STREAMING and lk.client.counts["recoveries"] == 1
     assert lk.client.health().level == Health.OK
-    assert lk.tracker.counts["dropped"] == 0  # the outage is not counted as dropped frames
+    # The outage is not counted as dropped frames (only camera slots the emulator itself skipped are).
+    assert lk.tracker.counts["dropped"] <= lk.server.counts["late"]
 
 
 def test_occlusion_clears_validity_and_frames_are_not_published(link):

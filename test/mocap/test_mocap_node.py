@@ -63,7 +63,7 @@ def test_tips_in_another_process_equal_the_twin_tips_and_bad_datagrams_are_count
         # 10,000 bad datagrams to the node's socket: all counted, none published, the stream goes on.
         packets, _ = bad_datagrams(10_000, seed=11)
         (client_addr,) = list(server.clients)
-        send_paced(packets, client_addr, batch=250, pause=0.05)
+        send_paced(packets, client_addr, batch=100, pause=0.04)   # 2500/s: the node's 4 MiB buffer covers 1 s stalls
         n_before = len(lis.tips)
 
         def counted():

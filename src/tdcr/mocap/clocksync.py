@@ -30,8 +30,10 @@ class EchoSample:
 class ClockSync:
     """Offset between Motive's host clock and the local clock, from the best of the recent echo samples."""
 
-    def __init__(self, *, window: int = 32, max_round_trip: float = 0.05) -> None:
-        self._samples: deque[EchoSample] = deque(maxlen=window)  # ~16 s at the client's 2 Hz echo rate
+    def __init__(self, *, window: int = 16, max_round_trip: float = 0.05) -> None:
+        # ~8 s at the client's 2 Hz echo rate: long enough to catch a fast round trip, short enough that
+        # a 50 ppm drift between the two crystals costs < 0.4 ms before the best sample ages out.
+        self._samples: deque[EchoSample] = deque(maxlen=window)
         self._max_rtt = max_round_trip     # s; slower answers say more about queueing than about clocks
         self.frequency: float | None = None
         self.rejected = 0
