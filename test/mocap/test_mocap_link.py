@@ -140,3 +140,20 @@ def test_cameras_without_mid_exposure_use_data_received(link):
 def test_emulator_refuses_non_loopback(robot):
     with pytest.raises(MocapError, match="loopback"):
         MotiveServer(robot, tips=lambda: (PROX, DIST), local_address="192.168.1.5")
+
+
+def test_no_motive_is_an_error_after_the_grace_period(monkeypatch):
+    import socket
+
+    import tdcr.mocap.client as client_module
+
+    monkeypatch.setattr(client_module, "CONNECT_GRACE", 0.3)
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()                                  # nobody listens there: CONNECTs go unanswered
+    with NatNetClient(LinkSettings(command_port=port), on_frame=lambda *a: None) as c:
+        assert c.health().level == Health.WARN
+        assert wait_for(lambda: c.health().level == Health.ERROR, timeout=3.0)
+        assert "no answer from Motive" in c.health().message and c.state == NatNetClient.CONNECTING
+        assert c.counts["sent"] >= 1 and c.counts["internal_errors"] == 0

@@ -38,6 +38,7 @@ from tdcr.mocap.protocol import (
 log = logging.getLogger(__name__)
 
 REJECT_KINDS = ("truncated", "size_mismatch", "unknown_id", "malformed", "unversioned", "foreign", "unexpected")
+CONNECT_GRACE = 3.0  # s of unanswered CONNECTs before waiting for Motive becomes an ERROR
 RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes; several seconds of 120 Hz frames, so a busy moment loses nothing
 
 
@@ -87,6 +88,7 @@ class NatNetClient:
         self._echo_sent: dict[int, float] = {}
         self._due: dict[str, float] = {}
         self._need_models = True
+        self._started: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._command: socket.socket | None = None
@@ -134,6 +136,7 @@ class NatNetClient:
         if self._thread is not None:
             return self
         self._open()
+        self._started = time.monotonic()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="natnet-client", daemon=True)
         self._thread.start()
@@ -341,7 +344,9 @@ class NatNetClient:
             gone = time.monotonic() - (self.lost_since or time.monotonic())
             return Health("mocap link", Health.ERROR, f"no frames from Motive for {gone:.1f} s: reconnecting", values)
         if self.state == self.CONNECTING:
-            return Health("mocap link", Health.WARN, f"waiting for Motive ({where})", values)
+            waited = time.monotonic() - (self._started or time.monotonic())
+            level = Health.WARN if waited < CONNECT_GRACE else Health.ERROR   # a wrong address must not hide
+            return Health("mocap link", level, f"no answer from Motive ({where}) for {waited:.0f} s", values)
         if info is not None and info.clock_frequency is None:
             return Health("mocap link", Health.WARN, "server sends no clock frequency: stamps are arrival times",
                           values)
