@@ -11,9 +11,9 @@ from tdcr.description import RobotDescription
 from tdcr.errors import PhysicsError
 
 # RK4 steps per piece of the diameter profile (between two knots of backbone_profile). The stiffness
-# varies 81x over a 4-12 mm neck; 8 steps keep the tip within ~1e-6 of the converged grid
-# (test_physics_solver checks the grid convergence).
-STEPS_PER_PIECE = 6
+# varies 81x over a 4-12 mm neck; with steps graded ~ d^1.5 (below), 8 steps per piece keep the tips
+# within 0.03 mm of a 3x finer grid at the campaign's strongest bends (test_physics_analytic).
+STEPS_PER_PIECE = 8
 GRADING = 1.5             # step length ~ d^1.5: 5x smaller tip error than uniform steps at equal cost
 
 
