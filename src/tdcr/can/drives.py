@@ -42,8 +42,8 @@ class DriverSettings:
     """How the host runs the drives (not robot properties: those come from the description)."""
 
     control_rate: float = DEFAULT_CONTROL_RATE   # Hz, SYNC + RPDO cycle
-    heartbeat_factor: float = 3.0                # heartbeat consumer timeout = factor * producer period
-    pdo_timeout: float = 0.06                    # s without a TPDO (while SYNC runs) before a trip
+    heartbeat_factor: float = 4.0                # heartbeat consumer timeout = factor * producer period
+    pdo_timeout: float = 0.25                    # s without a TPDO, with 5 SYNCs unanswered, before a trip
     tension_timeout: float = 0.25                # s without tension feedback while enabled (0: not needed)
     travel_tolerance: float = 0.0005             # m beyond the travel before a trip
     profile_velocity: float = 0.05               # m/s of tendon (profile position)
@@ -104,6 +104,7 @@ class DriveGroup:
         self.overruns = 0
         self.intervals: deque[float] = deque(maxlen=1000)
         self._last_t0 = 0.0
+        self._t_sync = 0.0
         self.last_quick_stop = 0.0            # monotonic time the last quick stop was sent
         self.commands_accepted = 0
         self.commands_rejected = 0
@@ -311,12 +312,15 @@ class DriveGroup:
             self.intervals.append(t0 - self._last_t0)
         self._last_t0 = t0
         stamp = time.time()
+        for link in self.links:             # did each drive answer the previous SYNC (by now)?
+            link.sync_misses = link.sync_misses + 1 if self._t_sync and link.t_tpdo < self._t_sync else 0
         with self._lock:
             frames = self._rpdo_frames()
         with self._rx:
             self._rx_count = 0
         for cob, data in frames:
             self._send(cob, data)
+        self._t_sync = time.monotonic()
         self._send(c.COB_SYNC, b"")
         want = 2 * len(self.links)
         with self._rx:
@@ -327,7 +331,7 @@ class DriveGroup:
             sup.check_drive(link.index, heartbeat_age=now - link.t_heartbeat if link.t_heartbeat else None,
                             pdo_age=now - link.t_tpdo if link.t_tpdo else None,
                             displacement=self.units.inc_to_m(link.position_inc - link.zero_inc),
-                            state=link.state, nmt=link.nmt)
+                            state=link.state, nmt=link.nmt, sync_misses=link.sync_misses)
         sup.check_tension_fresh()
         self.cycles += 1
         if self._on_cycle is not None:
@@ -465,6 +469,11 @@ class DriveGroup:
             for link, node in zip(self.links, self.nodes):
                 self._write_limits(link, node)
             return "displacement zero set at the current spool positions; travel limits moved with it"
+
+    def note_rejection(self, message: str) -> None:
+        """Count a command rejected before it reached the group (contract violations)."""
+        self.commands_rejected += 1
+        self.last_rejection = message
 
     def command(self, cmd: MotorCommand) -> None:
         """Apply validated targets (tendon displacement [m] or tension [N]); raise CommandRejected."""

@@ -30,6 +30,8 @@ DRIVE_FAULT = "drive-fault"
 TENSION_STALE = "tension-stale"
 OPERATOR = "operator-halt"
 
+SYNC_MISSES = 5       # consecutive SYNCs without an answer (with the TPDO age) before "drive silent"
+
 
 @dataclass(frozen=True)
 class Trip:
@@ -110,7 +112,7 @@ class SafetySupervisor:
         self.trip(BUS_ERROR, f"CAN send failed: {text}")
 
     def check_drive(self, i: int, *, heartbeat_age: float | None, pdo_age: float | None,
-                    displacement: float, state: str, nmt: str) -> None:
+                    displacement: float, state: str, nmt: str, sync_misses: int = SYNC_MISSES) -> None:
         """Per-cycle liveness and travel checks of drive i (ages in s since the last frame)."""
         name = self.names[i]
         lim = self.limits
@@ -119,10 +121,11 @@ class SafetySupervisor:
                 age = "never" if heartbeat_age is None else f"{heartbeat_age:.2f} s ago"
                 self.trip(HEARTBEAT, f"heartbeat lost: drive {name} last heard {age} "
                                      f"(timeout {lim.heartbeat_timeout:.2f} s)")
-            if pdo_age is None or pdo_age > lim.pdo_timeout:
+            # both: a stalled host (no SYNC sent) is not a silent drive; SYNCs unanswered for long are
+            if sync_misses >= SYNC_MISSES and (pdo_age is None or pdo_age > lim.pdo_timeout):
                 age = "never" if pdo_age is None else f"{pdo_age * 1e3:.0f} ms ago"
-                self.trip(SILENT, f"drive {name} does not answer SYNC: last TPDO {age} "
-                                  f"(timeout {lim.pdo_timeout * 1e3:.0f} ms)")
+                self.trip(SILENT, f"drive {name} does not answer SYNC: last TPDO {age}, {sync_misses} SYNCs "
+                                  f"unanswered (timeout {lim.pdo_timeout * 1e3:.0f} ms)")
             if nmt != "OPERATIONAL":
                 self.trip(HEARTBEAT, f"drive {name} left OPERATIONAL (NMT {nmt}): rebooted or stopped?")
         if self.armed:

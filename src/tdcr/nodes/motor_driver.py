@@ -1,0 +1,133 @@
+"""Motor driver node: the six CiA 402 drives (tdcr.can.drives.DriveGroup) on ROS topics and services.
+
+Publishes /tdcr/motor/state (JointState per spool: position [rad], velocity [rad/s], effort = motor
+current [A]) every control cycle; takes /tdcr/motor/command (JointState: effort = tension targets [N]
+OR position = tendon displacement targets [m]); watches /tdcr/tendon/tension for over-tension;
+services /tdcr/motor/{enable,disable,halt,recover,set_zero} (std_srvs/Trigger); /diagnostics.
+"""
+
+from __future__ import annotations
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+import numpy as np
+
+from tdcr.can.bus import open_bus
+from tdcr.can.commands import CommandRejected, parse_command
+from tdcr.can.drives import DriveGroup, DriverSettings
+from tdcr.description import load_robot
+from tdcr.errors import TdcrError
+from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, joint_state
+from tdcr.nodes.runner import run
+from tdcr.rig import load_rig
+
+# Commands: reliable and volatile (a restarted driver must never replay an old command).
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+
+
+class MotorDriverNode(Node):
+    """Thin: DriveGroup does the CAN work and the safety; this maps topics and services onto it."""
+
+    def __init__(self, *, bus=None, auto_enable_default: bool = False, **node_kwargs) -> None:
+        super().__init__("tdcr_motor_driver", **node_kwargs)
+        self.robot = robot = load_robot(declare(self, "robot", "") or None)
+        rig = load_rig(declare(self, "rig", "sim"))
+        channel = declare(self, "can_channel", "") or None
+        defaults = DriverSettings()
+        settings = DriverSettings(
+            control_rate=float(declare(self, "control_rate", defaults.control_rate)),
+            pdo_timeout=float(declare(self, "pdo_timeout", defaults.pdo_timeout)),
+            heartbeat_factor=float(declare(self, "heartbeat_factor", defaults.heartbeat_factor)),
+            tension_timeout=float(declare(self, "tension_timeout", defaults.tension_timeout)),
+            homing_method=int(declare(self, "homing_method", defaults.homing_method)))
+        auto_enable = bool(declare(self, "auto_enable", auto_enable_default))
+        t = robot.topics
+        self.names = robot.tendon_names
+        self.state_pub = self.create_publisher(JointState, t.motor_state, SENSOR_QOS)
+        self.group = DriveGroup(robot, bus if bus is not None else open_bus(rig.can, channel=channel), settings,
+                                on_cycle=self._publish_state, on_trip=lambda _trip: self.diagnostics.check_change())
+        self.diagnostics = DiagnosticsPublisher(self, self.group.health, topic=t.diagnostics, hardware_id="can")
+        # services block until the drives answer (cycles, tension feedback): their own callback group,
+        # so the tension subscription keeps running meanwhile (MultiThreadedExecutor)
+        self._calls = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(JointState, t.motor_command, self._on_command, COMMAND_QOS, callback_group=self._calls)
+        self.create_subscription(JointState, t.tension, self._on_tension, SENSOR_QOS)
+        base = t.motor_command.rsplit("/", 1)[0]          # /tdcr/motor
+        for name, fn in (("enable", self.group.enable), ("disable", self.group.disable),
+                         ("halt", self.group.halt), ("recover", self.group.recover),
+                         ("set_zero", self.group.set_zero)):
+            self.create_service(Trigger, f"{base}/{name}", lambda req, res, fn=fn: self._trigger(fn, res),
+                                callback_group=self._calls)
+        self.group.start()
+        self.get_logger().info(f"{len(self.names)} drives up on {rig.can.interface}/{channel or rig.can.channel} "
+                               f"at {settings.control_rate:.0f} Hz")
+        self._auto_timer = self.create_timer(0.2, self._auto_enable, callback_group=self._calls) if auto_enable else None
+
+    def _auto_enable(self) -> None:
+        self._auto_timer.cancel()
+        try:
+            self.get_logger().info(self.group.enable())
+        except TdcrError as err:
+            self.get_logger().error(f"auto enable failed: {err}")
+        self.diagnostics.check_change()
+
+    def _publish_state(self, stamp: float, states) -> None:
+        msg = joint_state(stamp, self.names, position=[s.position for s in states],
+                          velocity=[s.velocity for s in states], effort=[s.current for s in states],
+                          frame_id=self.robot.frames.base)
+        try:
+            self.state_pub.publish(msg)
+        except Exception:  # noqa: BLE001 - the context goes away at Ctrl-C before close() stops the cycle
+            if rclpy.ok(context=self.context):
+                raise
+
+    def _on_tension(self, msg: JointState) -> None:
+        if list(msg.name) == self.names and len(msg.effort) == len(self.names):
+            self.group.on_tension(np.asarray(msg.effort))
+        else:
+            by_name = dict(zip(msg.name, msg.effort))
+            if all(n in by_name for n in self.names):
+                self.group.on_tension(np.array([by_name[n] for n in self.names]))
+
+    def _on_command(self, msg: JointState) -> None:
+        try:
+            cmd = parse_command(list(msg.name), list(msg.position), list(msg.effort),
+                                tendon_names=self.names, limits=self.group.limits)
+        except CommandRejected as err:
+            self.group.note_rejection(str(err))
+            self.get_logger().warning(f"command rejected: {err}", throttle_duration_sec=1.0)
+            self.diagnostics.check_change()
+            return
+        try:
+            self.group.command(cmd)
+        except CommandRejected as err:
+            self.get_logger().warning(f"command rejected: {err}", throttle_duration_sec=1.0)
+            self.diagnostics.check_change()
+        except TdcrError as err:
+            self.get_logger().error(f"command failed: {err}")
+
+    def _trigger(self, fn, res):
+        try:
+            res.message = fn()
+            res.success = True
+        except TdcrError as err:
+            res.success, res.message = False, str(err)
+        self.diagnostics.check_change()
+        return res
+
+    def close(self) -> None:
+        self.group.close()
+
+
+def main(argv=None) -> int:
+    return run(lambda: [MotorDriverNode()], argv=argv, threads=2)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
