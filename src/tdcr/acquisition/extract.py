@@ -38,6 +38,7 @@ class BagStreams:
     sync_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))   # (P,)
     sync_v: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))         # (P, m) N
     events: list[dict] = field(default_factory=list)     # trial events, each with "stamp" [s]
+    counters: list[tuple[float, str, str, int]] = field(default_factory=list)   # /diagnostics (s, status, key, n)
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)
     custom: dict[str, str] = field(default_factory=dict)
 
@@ -68,7 +69,10 @@ def load_streams(path: str | Path, robot: RobotDescription, *, require: tuple[st
     names = list(robot.tendon_names)
     out = BagStreams(path=path, tendon_names=names, topics=topics, custom=bagio.custom_data(path))
     tt, tv, mn, mv, mt, sn, sv = [], [], [], [], [], [], []
-    for topic, _log, msg in bagio.read_messages(path, [t.tension, t.mocap_tips, t.sync_tension, t.trial_event]):
+    from tdcr.acquisition.recording import UPSTREAM_DROP_KEYS
+
+    for topic, _log, msg in bagio.read_messages(path, [t.tension, t.mocap_tips, t.sync_tension, t.trial_event,
+                                                       t.diagnostics]):
         if topic == t.tension:
             tt.append(bagio.stamp_s(msg))
             tv.append(_ordered(msg, names))
@@ -80,6 +84,16 @@ def load_streams(path: str | Path, robot: RobotDescription, *, require: tuple[st
         elif topic == t.sync_tension:
             sn.append(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)
             sv.append(_ordered(msg, names))
+        elif topic == t.diagnostics:
+            for st in msg.status:
+                if st.name.startswith("recorder"):
+                    continue
+                for kv in st.values:
+                    if kv.key in UPSTREAM_DROP_KEYS:
+                        try:
+                            out.counters.append((bagio.stamp_s(msg), st.name, kv.key, int(float(kv.value))))
+                        except ValueError:
+                            pass
         else:
             try:
                 ev = json.loads(msg.data)

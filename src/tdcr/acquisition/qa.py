@@ -33,10 +33,12 @@ class TrialQa:
     dataset_samples: int         # of which in pull/hold/release (what `tdcr dataset build` keeps)
     rate_hz: float               # samples / duration
     mocap_frames: int
-    occluded_frames: int
-    dropped_frames: int          # mocap stamp gaps
+    occluded_frames: int         # published invalid + the mocap node's occlusion count over the trial
+    dropped_frames: int          # the mocap node's frame-number gaps (else stamp gaps less occlusions)
     tension_samples: int
-    dropped_tension: int         # DAQ stamp gaps
+    dropped_tension: int         # the load-cell node's DAQ counter gaps (else stamp gaps)
+    frame_gaps_by_stamp: int     # timing view: frames missing from the stamps (includes occlusions)
+    tension_gaps_by_stamp: int   # timing view: DAQ samples missing from the stamps (a late DAQ too)
     unpaired_frames: int         # valid frames without a pair (skew or missing tension)
     stamp_mismatch: int          # pairs whose stamp is no mocap frame's stamp (must be 0)
     skew_max_ms: float
@@ -93,7 +95,29 @@ def _skews(pair_t: np.ndarray, tension_t: np.ndarray) -> np.ndarray:
     return np.where(exact, 0.0, np.maximum(after, before))
 
 
+def _counter_delta(s: BagStreams, keys: tuple[str, ...], start: float, end: float) -> int | None:
+    """Growth of upstream /diagnostics counters over [start, end] (1 Hz samples); None if never reported."""
+    series: dict[tuple[str, str], list[tuple[float, int]]] = {}
+    for stamp, name, key, n in s.counters:
+        if key in keys:
+            series.setdefault((name, key), []).append((stamp, n))
+    if not series:
+        return None
+    total = 0
+    for points in series.values():
+        points.sort()
+        before = [n for t, n in points if t <= start]
+        upto = [n for t, n in points if t <= end] or [points[0][1]]
+        first = before[-1] if before else next((n for t, n in points if t >= start), upto[-1])
+        after = [n for t, n in points if t >= end]
+        last = after[0] if after else upto[-1]     # the first report after the window covers its end
+        total += max(0, last - first)
+    return total
+
+
 def _window_qa(s: BagStreams, robot: RobotDescription, w: TrialWindow) -> TrialQa:
+    from tdcr.acquisition.recording import DAQ_LOSS_KEYS, MOCAP_DROP_KEYS, OCCLUSION_KEYS
+
     mocap_t = s.mocap_ns * 1e-9
     pair_t = s.sync_ns * 1e-9
     in_f = (mocap_t >= w.start) & (mocap_t < w.end)
@@ -111,13 +135,20 @@ def _window_qa(s: BagStreams, robot: RobotDescription, w: TrialWindow) -> TrialQ
     ranges = {n: [round(float(vals[:, j].min()), 4), round(float(vals[:, j].max()), 4)]
               for j, n in enumerate(s.tendon_names)} if samples else {}
     valid = int((in_f & s.mocap_valid).sum())
+    frame_gaps = _missing(mocap_t[in_f], 1.0 / robot.mocap.rate)
+    tension_gaps = _missing(s.tension_t[in_t], 1.0 / robot.loadcells.rate)
+    lo = max(w.start, float(mocap_t.min(initial=w.start)))
+    occl = _counter_delta(s, OCCLUSION_KEYS, lo, end) or 0
+    drop = _counter_delta(s, MOCAP_DROP_KEYS, lo, end)
+    daq = _counter_delta(s, DAQ_LOSS_KEYS, lo, end)
     return TrialQa(
         trial_id=w.trial_id, shape=w.shape, payload_g=w.payload_g, status=w.status,
         duration_s=round(duration, 3), samples=samples, dataset_samples=int(in_d.sum()),
         rate_hz=round(samples / duration, 2) if duration > 0 else 0.0,
-        mocap_frames=int(in_f.sum()), occluded_frames=int((in_f & ~s.mocap_valid).sum()),
-        dropped_frames=_missing(mocap_t[in_f], 1.0 / robot.mocap.rate),
-        tension_samples=int(in_t.sum()), dropped_tension=_missing(s.tension_t[in_t], 1.0 / robot.loadcells.rate),
+        mocap_frames=int(in_f.sum()), occluded_frames=int((in_f & ~s.mocap_valid).sum()) + occl,
+        dropped_frames=drop if drop is not None else max(0, frame_gaps - occl),
+        tension_samples=int(in_t.sum()), dropped_tension=daq if daq is not None else tension_gaps,
+        frame_gaps_by_stamp=frame_gaps, tension_gaps_by_stamp=tension_gaps,
         unpaired_frames=max(0, valid - samples), stamp_mismatch=mismatch,
         skew_max_ms=round(float(skew.max()), 3) if len(skew) else 0.0,
         skew_p99_ms=round(float(np.percentile(skew, 99)), 3) if len(skew) else 0.0,

@@ -43,6 +43,10 @@ UPSTREAM_DROP_KEYS = ("lost_frames", "counter_gaps", "dropped_frames", "frame_ga
 # The mocap node does not publish a frame with an occluded tip (docs/mocap.md): such frames are stamp
 # gaps on /tdcr/mocap/tips that are not losses. These keys count them.
 OCCLUSION_KEYS = ("invalid_frames", "occluded_frames")
+# Counter-based losses, authoritative where a node reports them: the load-cell node's DAQ sample-counter
+# gaps and the mocap node's frame-number gaps. Without them the stamp gaps stand in.
+DAQ_LOSS_KEYS = ("lost_samples", "counter_gaps", "lost_frames")
+MOCAP_DROP_KEYS = ("dropped_frames", "frame_gaps", "missing_frames")
 
 
 class Recording:
@@ -150,12 +154,20 @@ class Recording:
 
     def lost_messages(self) -> int:
         """Messages known to be missing: stamp gaps plus counter gaps plus those the bag could not take."""
-        # A counter and the stamp gaps see the same loss when both exist: take the larger view per stream.
+        # Per stream: the upstream node's counter when it reports one (a late emulator or DAQ leaves
+        # stamp gaps that are no loss), else the larger of our own counter and the stamp gaps.
         t = self.robot.topics
         tension = max(self.gaps[t.tension].missing, self.daq_counter.missing)
+        if self.has_upstream(DAQ_LOSS_KEYS):
+            tension = self.upstream_delta(DAQ_LOSS_KEYS)
         occluded = self.upstream_delta(OCCLUSION_KEYS)
         mocap = max(max(0, self.gaps[t.mocap_tips].missing - occluded), self.mocap_frames.missing)
+        if self.has_upstream(MOCAP_DROP_KEYS):
+            mocap = self.upstream_delta(MOCAP_DROP_KEYS)
         return tension + mocap + self.writer.lost
+
+    def has_upstream(self, keys: tuple[str, ...]) -> bool:
+        return any(k in keys for d in self.upstream.values() for k in d)
 
     def health(self) -> list[Health]:
         r = self.report()

@@ -1,0 +1,84 @@
+"""End to end on the emulated rig: sim_rig (twin, CAN drives, DAQ, emulated Motive) + mocap node as
+processes; `tdcr trial run` drives a short C-shape trial and records it; QA and `tdcr dataset build`
+follow. Extracted tips match the twin's ground truth within the mocap noise; pair stamps are identical."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from acq_helpers import mcap_messages, ns
+
+from rostools import ros_env
+from tdcr.dataset import load_dataset
+from tdcr.paths import config_dir
+
+
+def _free_udp_ports(n: int) -> list[int]:
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(240)
+def test_c_trial_on_the_emulated_rig_recorded_summarised_extracted(node_process, ros_domain, robot, tmp_path):
+    pytest.importorskip("tdcr.nodes.sim_rig")
+    rig = yaml.safe_load((config_dir() / "rigs" / "sim.yaml").read_text())
+    rig["mocap"]["command_port"], rig["mocap"]["data_port"] = _free_udp_ports(2)
+    rig["can"]["channel"] = f"acq_e2e_{ros_domain}"
+    rig_file = tmp_path / "rig.yaml"
+    rig_file.write_text(yaml.safe_dump(rig))
+    sim = node_process("tdcr.nodes.sim_rig", ["--ros-args", "-p", f"rig:={rig_file}", "-p", "seed:=3"])
+    mocap = node_process("tdcr.nodes.mocap", ["--ros-args", "-p", f"rig:={rig_file}"])
+    campaign = tmp_path / "c.yaml"
+    campaign.write_text(yaml.safe_dump({"name": "e2e", "trials": [
+        {"id": "e2e-C-000", "shape": "C", "direction_deg": 30, "peak_tension": 2.5, "samples": 360, "steps": 2}]}))
+    res = subprocess.run([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign", str(campaign),
+                          "--record", "e2e", "--out", str(tmp_path), "--settle", "0.5", "--wait-driver", "60"],
+                         capture_output=True, text=True, env=ros_env(ros_domain), timeout=180)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:] + sim.output()[-3000:] + mocap.output()[-2000:]
+    assert sim.alive() and mocap.alive()
+    bag = tmp_path / "e2e"
+
+    # QA: printed (last line JSON) and stored; the trial is complete, pairs at ~ the mocap rate
+    qa = json.loads((bag / "qa.txt").read_text().strip().splitlines()[-1])
+    (trial,) = qa["trials"]
+    assert trial["trial_id"] == "e2e-C-000" and trial["status"] == "complete" and trial["shape"] == "C"
+    assert trial["stamp_mismatch"] == 0 and trial["skew_max_ms"] <= 5.0
+    assert trial["samples"] >= 0.5 * trial["mocap_frames"] > 0       # the rest: late DAQ samples (skew rule)
+    assert max(r[1] for r in trial["tension_range_n"].values()) > 1.5          # it pulled
+
+    # pairs carry the identical stamp of a recorded mocap frame (independent reader)
+    msgs = mcap_messages(bag)
+    frames = {ns(m.header.stamp) for _, m in msgs[robot.topics.mocap_tips]}
+    pairs = [ns(m.header.stamp) for _, m in msgs[robot.topics.sync_tension]]
+    assert pairs and all(p in frames for p in pairs)
+    assert robot.topics.motor_command in msgs and robot.topics.motor_state in msgs
+
+    out = subprocess.run([sys.executable, "-m", "tdcr.cli.main", "dataset", "build", str(bag), "-o",
+                          str(tmp_path / "e2e.npz")], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    ds = load_dataset(tmp_path / "e2e.npz")
+    assert set(ds.trial_id) == {"e2e-C-000"} and set(ds.shape) == {"C"} and len(ds) >= 0.4 * 360
+
+    # ground truth: the twin driven by the recorded tensions, in order (friction state follows them)
+    from tdcr.physics.twin import DigitalTwin
+
+    twin = DigitalTwin(robot, payload_kg=0.0)
+    truth = np.array([[s.proximal_tip, s.distal_tip] for s in (twin.update(t) for t in ds.tensions)])
+    err = np.linalg.norm(ds.tips - truth, axis=2) * 1e3        # mm, (N, 2)
+    bend = np.linalg.norm(truth[:, 1, :2] - truth[0, 1, :2], axis=1).max() * 1e3
+    print(f"tip error vs twin: mean {err.mean():.3f} mm, p95 {np.percentile(err, 95):.3f} mm; distal tip moved {bend:.1f} mm")
+    assert bend > 5.0                                 # the trial bent the robot
+    noise_mm = robot.mocap.noise_std * 1e3
+    assert err.mean() < 3 * noise_mm * np.sqrt(3) + 0.3, err.mean()
