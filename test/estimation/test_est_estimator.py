@@ -60,3 +60,12 @@ def test_accuracy_health_in_mm_and_percent(robot):
     h = accuracy_health(acc.summary(), total_length=robot.total_length, seen_mocap=True)
     assert h.level == Health.OK and h.values["distal_mean_mm"] == "5.40"
     assert h.values["proximal_mean_pct_length"] == "1.00"     # 2.7 mm of 270 mm
+
+
+def test_skipped_stale_messages_are_counted(robot):
+    est = make(robot, lambda t, s: np.zeros((2, 3)))
+    est.estimate(1.0, robot.tendon_names, [1.0] * 6, now=0.0)
+    why = est.skip(0.35, now=0.01)
+    assert why.code == "stale" and "350 ms" in why.reason
+    h = est.health(0.02)
+    assert h.level == Health.WARN and h.values["rejected_stale"] == "1" and est.received == 2

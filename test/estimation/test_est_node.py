@@ -27,7 +27,7 @@ def test_estimator_process(ros_context, executor, node_process, robot, tmp_path)
 
     model_path = save_model(tmp_path / "gaanet.pt", robot, seed=5)
     proc = node_process("tdcr.nodes.estimator", ["--ros-args", "-p", f"model:={model_path}",
-                                                 "-p", "error_rate:=20.0"])
+                                                 "-p", "error_rate:=20.0", "-p", "max_queue_delay:=0.0"])
     node = rclpy.create_node("est_test", context=ros_context)
     executor.add_node(node)
     est: list[PoseArray] = []

@@ -22,7 +22,9 @@ def test_replayed_bag_through_the_estimator(ros_context, executor, node_process,
     written = write_bag(tmp_path / "trial", robot, tensions=t, rate=120.0, tips=offline + 0.001, tips_every=1)
     stamps = [s for _, s in written[robot.topics.tension]]
 
-    est_proc = node_process("tdcr.nodes.estimator", ["--ros-args", "-p", f"model:={model_path}"])
+    # max_queue_delay 0: every replayed sample is estimated, however late (no load shedding)
+    est_proc = node_process("tdcr.nodes.estimator", ["--ros-args", "-p", f"model:={model_path}",
+                                                     "-p", "max_queue_delay:=0.0"])
     node = rclpy.create_node("replay_test", context=ros_context)
     executor.add_node(node)
     got: list[PoseArray] = []

@@ -72,6 +72,12 @@ class Estimator:
             self.accuracy.add_estimate(stamp, tips)
         return Estimate(stamp, tips, dt)
 
+    def skip(self, waited: float, *, now: float) -> Rejection:
+        """A message dropped unprocessed because it waited `waited` s in the input queue (load shedding)."""
+        self.received += 1
+        return self._reject(Rejection("stale", f"waited {waited * 1e3:.0f} ms in the input queue: the input "
+                                               "outruns the estimator (skipped to keep up)"), now)
+
     def _reject(self, why: Rejection, now: float) -> Rejection:
         self.rejected[why.code] += 1
         self.last_rejection = why

@@ -13,7 +13,7 @@ import numpy as np
 class Rejection:
     """Why one tension message produced no estimate. `code` is stable (counted in diagnostics)."""
 
-    code: str        # "shape" | "names" | "non_finite" | "out_of_range" | "no_model"
+    code: str        # "shape" | "names" | "non_finite" | "out_of_range" | "inference" | "stale"
     reason: str      # for the operator: what was wrong and with which tendon
 
     def __str__(self) -> str:

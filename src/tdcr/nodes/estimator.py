@@ -93,6 +93,10 @@ class EstimatorNode(Node):
         window = float(declare(self, "accuracy_window", 5.0))        # s of rolling accuracy
         tolerance = float(declare(self, "match_tolerance", 0.0))     # s; 0 = one load-cell period
         tolerance = tolerance if tolerance > 0 else 1.0 / robot.loadcells.rate
+        # Load shedding: a message that waited longer than this in the subscription queue (the input
+        # outruns the node, e.g. 1 kHz on a busy CPU) is skipped and counted as "stale" instead of
+        # estimated, so the backlog stays bounded. 0 = estimate every message however late (replays).
+        self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.2)) * 1e9)
         self._marker_period = 1.0 / max(float(declare(self, "marker_rate", 30.0)), 1e-3)
         error_period = 1.0 / max(float(declare(self, "error_rate", 10.0)), 1e-3)
         # Datasets sample at mocap frames, so a hysteresis-aware model's history is kept at that spacing.
@@ -134,7 +138,12 @@ class EstimatorNode(Node):
                                f"{input_topic} -> {t.estimate_tips}")
 
     # -- callbacks ----------------------------------------------------------------------------------
-    def _on_tension(self, msg: JointState) -> None:
+    def _on_tension(self, msg: JointState, info) -> None:
+        if self._max_wait_ns > 0:
+            waited = time.time_ns() - info["received_timestamp"]     # both on the system clock
+            if waited > self._max_wait_ns:
+                self.core.skip(waited * 1e-9, now=time.monotonic())
+                return
         result = self.core.estimate(from_time(msg.header.stamp), msg.name, msg.effort, now=time.monotonic())
         if isinstance(result, Rejection):
             self.get_logger().warning(f"tension rejected: {result}", throttle_duration_sec=2.0)
