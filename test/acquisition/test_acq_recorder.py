@@ -136,3 +136,26 @@ def test_recorder_sigterm_closes_cleanly(ros_context, executor, node_process, ro
     msgs = mcap_messages(tmp_path / "term")
     assert len(msgs[robot.topics.tension]) == len(pub.sent_tension)
     assert len(msgs[robot.topics.mocap_tips]) == len(pub.sent_frames)
+
+
+def test_tdcr_record_cli_records_for_a_duration_and_refuses_an_existing_name(ros_context, executor, ros_domain,
+                                                                           robot, tmp_path):
+    import rclpy
+
+    from rostools import ros_env
+
+    node = rclpy.create_node("acq_test_pub4", context=ros_context)
+    executor.add_node(node)
+    pub = ContractPublisher(node, robot)
+    proc = subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "record", "cli", "--out", str(tmp_path),
+                             "--duration", "4"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=ros_env(ros_domain))
+    assert spin_until(executor, lambda: pub.tension_pub.get_subscription_count() > 0, 20.0)
+    pub.run(1.0, executor=executor)
+    out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0, out
+    assert json.loads(out.strip().splitlines()[-1])["total"]["samples"] > 0      # QA printed, JSON last
+    assert len(mcap_messages(tmp_path / "cli")[robot.topics.tension]) > 0
+    again = subprocess.run([sys.executable, "-m", "tdcr.cli.main", "record", "cli", "--out", str(tmp_path),
+                            "--duration", "1"], capture_output=True, text=True, env=ros_env(ros_domain), timeout=30)
+    assert again.returncode == 1 and "exists already" in again.stderr
