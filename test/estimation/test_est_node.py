@@ -73,6 +73,7 @@ def test_estimator_process(ros_context, executor, node_process, robot, tmp_path)
     assert spin_until(executor, lambda: parse_error_fields(errors[-1].name, errors[-1].position)
                       .get("distal", {}).get("mean", 0) > 0 and len(errors) > 1, timeout=5)
     err = parse_error_fields(errors[-1].name, errors[-1].position)
+    assert list(errors[-1].effort) == list(errors[-1].position)
     assert math.isclose(err["proximal"]["mean"], 1e-3, abs_tol=1e-6)
     assert math.isclose(err["distal"]["mean"], 2e-3, abs_tol=1e-6)
 

@@ -3,7 +3,7 @@
 Thin: the checks, the inference and the accuracy monitor are `tdcr.estimation` (ROS-free). Topics
 (robot.topics): in tension (sensor_msgs/JointState) and mocap_tips (geometry_msgs/PoseArray); out
 estimate_tips (PoseArray), estimate_markers (visualization_msgs/MarkerArray), estimate_error
-(sensor_msgs/JointState, names "<segment>/<mean|rms|max|last>", `position` = rolling tip error [m],
+(sensor_msgs/JointState, names "<segment>/<mean|rms|max|last>", `position` and `effort` = rolling tip error [m],
 see docs/estimation.md) and /diagnostics. Parameters: see `EstimatorNode.__init__`.
 """
 
@@ -180,6 +180,7 @@ class EstimatorNode(Node):
         msg.header.stamp = to_time(summary.stamp)
         msg.name = names
         msg.position = values
+        msg.effort = values        # the same metres: readers may take either field (docs/estimation.md)
         self.error_pub.publish(msg)
 
     # -- outputs ------------------------------------------------------------------------------------
