@@ -44,7 +44,7 @@ class DriverSettings:
     control_rate: float = DEFAULT_CONTROL_RATE   # Hz, SYNC + RPDO cycle
     heartbeat_factor: float = 4.0                # heartbeat consumer timeout = factor * producer period
     pdo_timeout: float = 0.25                    # s without a TPDO, with 5 SYNCs unanswered, before a trip
-    tension_timeout: float = 0.25                # s without tension feedback while enabled (0: not needed)
+    tension_timeout: float = 0.5                 # s without tension feedback while enabled (0: not needed)
     travel_tolerance: float = 0.0005             # m beyond the travel before a trip
     profile_velocity: float = 0.05               # m/s of tendon (profile position)
     profile_acceleration: float = 0.5            # m/s^2

@@ -36,6 +36,7 @@ class LoadCellNode(Node):
         self.names = robot.tendon_names
         self.pub = self.create_publisher(JointState, t.tension, SENSOR_QOS)
         self.reader = LoadCellReader(robot, on_sample=self._publish)
+        self.sample_hooks: list = []      # in-process consumers (sim_rig: the driver's over-tension watch)
         self._last_level = 0
         self.diagnostics = DiagnosticsPublisher(self, self.reader.health, topic=t.diagnostics, hardware_id="daq")
         self.create_service(Trigger, t.tension.rsplit("/", 1)[0] + "/tare", self._tare)
@@ -47,6 +48,8 @@ class LoadCellNode(Node):
                                f"({robot.loadcells.rate:.0f} Hz nominal)")
 
     def _publish(self, sample: TensionSample) -> None:
+        for hook in self.sample_hooks:
+            hook(sample.tensions)
         msg = joint_state(sample.stamp, self.names, effort=sample.tensions, frame_id=self.robot.frames.base)
         try:
             self.pub.publish(msg)

@@ -26,6 +26,10 @@ from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, joint_s
 from tdcr.nodes.runner import run
 from tdcr.rig import load_rig
 
+# Tension watch: reliable (as published) but only the latest few: a busy executor must act on the
+# newest sample, never work through a backlog of old ones.
+TENSION_WATCH_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.VOLATILE)
 # Commands: reliable and volatile (a restarted driver must never replay an old command).
 COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -34,7 +38,9 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=
 class MotorDriverNode(Node):
     """Thin: DriveGroup does the CAN work and the safety; this maps topics and services onto it."""
 
-    def __init__(self, *, bus=None, auto_enable_default: bool = False, **node_kwargs) -> None:
+    def __init__(self, *, bus=None, auto_enable_default: bool = False, watch_tension_topic: bool = True,
+                 **node_kwargs) -> None:
+        """`watch_tension_topic=False`: the caller feeds `group.on_tension` itself (sim_rig, in-process)."""
         super().__init__("tdcr_motor_driver", **node_kwargs)
         self.robot = robot = load_robot(declare(self, "robot", "") or None)
         rig = load_rig(declare(self, "rig", "sim"))
@@ -57,7 +63,8 @@ class MotorDriverNode(Node):
         # so the tension subscription keeps running meanwhile (MultiThreadedExecutor)
         self._calls = MutuallyExclusiveCallbackGroup()
         self.create_subscription(JointState, t.motor_command, self._on_command, COMMAND_QOS, callback_group=self._calls)
-        self.create_subscription(JointState, t.tension, self._on_tension, SENSOR_QOS)
+        if watch_tension_topic:
+            self.create_subscription(JointState, t.tension, self._on_tension, TENSION_WATCH_QOS)
         base = t.motor_command.rsplit("/", 1)[0]          # /tdcr/motor
         for name, fn in (("enable", self.group.enable), ("disable", self.group.disable),
                          ("halt", self.group.halt), ("recover", self.group.recover),

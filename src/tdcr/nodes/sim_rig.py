@@ -65,9 +65,14 @@ def build() -> list[Node]:
     sys.setswitchinterval(0.001)
     nodes: list[Node] = [SimRigNode()]            # first: the drives must be on the bus for bring-up
     try:
-        nodes.append(LoadCellNode())
-        # on the emulated rig the drives come up enabled unless the launch says auto_enable:=false
-        nodes.append(MotorDriverNode(auto_enable_default=True))
+        loadcell = LoadCellNode()
+        nodes.append(loadcell)
+        # In one process the driver watches the tensions straight from the load-cell reader (no
+        # executor hop at 240 Hz); on the real rig the separate driver process uses the topic.
+        # The drives come up enabled unless the launch says auto_enable:=false.
+        driver = MotorDriverNode(auto_enable_default=True, watch_tension_topic=False)
+        loadcell.sample_hooks.append(driver.group.on_tension)
+        nodes.append(driver)
     except BaseException:
         for n in reversed(nodes):
             n.close()
