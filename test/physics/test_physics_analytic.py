@@ -63,8 +63,9 @@ def test_hanging_straight_under_gravity_and_payload(lab):
 
 
 def test_euler_bernoulli_small_tip_force():
+    # A steel wire of other segment lengths and disk counts: the family, not only the lab robot.
     d = 0.002
-    robot = variant(diameter=d, gravity=False, youngs=E_STEEL, disk_mass=0.0)
+    robot = variant(diameter=d, gravity=False, youngs=E_STEEL, disk_mass=0.0, lengths=(0.1, 0.2), subsegments=7)
     L = robot.total_length
     EI = bending_stiffness(robot, d)
     F = 0.005 * 3 * EI / L**2          # deflection 0.5 % of L: the linear regime
@@ -129,6 +130,44 @@ def test_one_tendon_constant_curvature():
     assert np.abs(p - arc).max() < 0.01 * np.abs(arc[-1, 0])
     # The distal segment (no tendon pulling) stays straight: its tangent does not turn.
     np.testing.assert_allclose(shape.rotations[-1], shape.rotations[end], atol=1e-9)
+
+
+def test_variable_stiffness_pure_tip_moment():
+    # A pure tip moment (no gravity): kappa(s) = M / EI(s) exactly, through the 12 -> 4 -> 12 mm
+    # necks, so the tip angle is M * int ds / EI(s) (closed form for a linear diameter piece).
+    robot = variant(gravity=False, disk_mass=0.0)
+    E = robot.material.youngs_modulus
+    compliance = 0.0
+    prof = robot.backbone_profile
+    for seg in robot.segments:
+        h = seg.subsegment_length
+        for (fa, da), (fb, db) in zip(prof[:-1], prof[1:]):
+            ln = (fb - fa) * h
+            piece = ln / (3 * (db - da)) * (da**-3 - db**-3) if db != da else ln / da**4
+            compliance += seg.subsegments * piece * 64 / (math.pi * E)
+    M = 0.4 / compliance                               # 0.4 rad of total bending
+    shape = StaticModel(robot).solve(np.zeros(6), tip_moment=np.array([0.0, M, 0.0]))
+    angle = math.atan2(shape.rotations[-1][0, 2], shape.rotations[-1][2, 2])
+    assert angle == pytest.approx(0.4, rel=1e-4)
+    # and locally: the tangent turns at M / EI(s), 81x faster in the 4 mm necks than at the disks
+    ang = np.unwrap(np.arctan2(shape.rotations[:, 0, 2], shape.rotations[:, 2, 2]))
+    rate = np.diff(ang) / np.diff(shape.s)
+    mid = 0.5 * (shape.s[1:] + shape.s[:-1])
+    ei = E * math.pi * robot.diameter_at(mid) ** 4 / 64
+    np.testing.assert_allclose(rate, M / ei, rtol=0.04)      # step average vs midpoint value of 1/d^4
+    assert rate.max() > 30 * rate.min()
+
+
+def test_distal_tendon_also_bends_the_proximal_segment(lab):
+    # d1 (60 deg) runs through the proximal disks: pulling it alone bends both segments towards 60 deg.
+    robot, _ = lab
+    model = StaticModel(variant(gravity=False))
+    t = np.zeros(6)
+    t[3] = 2.0
+    shape = model.solve(t)
+    for tip in shape.tips:
+        assert math.degrees(math.atan2(tip[1], tip[0])) == pytest.approx(60.0, abs=1e-6)
+    assert np.linalg.norm(shape.tips[0, :2]) > 0.005
 
 
 def _pattern(robot, shape, peak, direction):
