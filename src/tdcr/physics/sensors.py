@@ -65,13 +65,14 @@ class MocapModel:
             if self._left[b] == 0 and self.occlusion_probability > 0 \
                     and self.rng.random() < self.occlusion_probability:
                 self._left[b] = self.occlusion_frames
+            noisy = tip + self.rng.normal(0.0, self.noise_std, 3) if self.noise_std > 0 else tip.copy()
             if self._left[b] > 0:
                 self._left[b] -= 1
                 last = self._last[b]
-                out.append(np.array(last if last is not None else tip, dtype=float))
+                # never tracked yet: a noisy sample, still flagged invalid (consumers must not use it)
+                out.append(np.array(last if last is not None else noisy, dtype=float))
                 valid.append(False)
                 continue
-            noisy = tip + self.rng.normal(0.0, self.noise_std, 3) if self.noise_std > 0 else tip.copy()
             self._last[b] = noisy
             out.append(noisy)
             valid.append(True)
