@@ -126,7 +126,7 @@ def _window_qa(s: BagStreams, robot: RobotDescription, w: TrialWindow) -> TrialQ
     in_d = in_p & np.array([any(a <= t < b for a, b in w.sample_spans) for t in pair_t], dtype=bool) \
         if w.sample_spans else np.zeros_like(in_p)
     end = w.end if math.isfinite(w.end) else (max(mocap_t[in_f].max(initial=w.start), pair_t[in_p].max(initial=w.start)))
-    duration = max(0.0, end - w.start)
+    duration = max(0.0, end - w.start) if math.isfinite(end - w.start) else 0.0
     samples = int(in_p.sum())
     frame_set = set(s.mocap_ns[in_f].tolist())
     mismatch = int(sum(1 for ns in s.sync_ns[in_p].tolist() if ns not in frame_set))

@@ -98,17 +98,12 @@ def _qa(args) -> int:
 
 
 def _record(args) -> int:
-    import time
+    import importlib
 
-    from tdcr.nodes.recorder import RecorderNode, spin_guarded
     from tdcr.paths import bags_dir
 
     out = args.out or bags_dir()
-    ros_args = ["tdcr", "--ros-args", "-p", f"bag:={args.name}", "-p", f"out_dir:={out}",
-                "-p", f"max_skew:={args.max_skew}"]
-    if args.robot:
-        ros_args += ["-p", f"robot:={args.robot}"]
-    t_end = time.monotonic() + args.duration if args.duration else None
     print(f"recording into {Path(out) / args.name} (Ctrl-C to stop)", flush=True)
-    return spin_guarded(lambda: [RecorderNode()], argv=ros_args,
-                        until=(lambda: time.monotonic() > t_end) if t_end else None)
+    # the rclpy side lives in tdcr.nodes (layering), loaded by name as `tdcr up` does
+    record = importlib.import_module("tdcr.nodes.recorder").record
+    return record(args.name, out_dir=out, robot=args.robot, max_skew=args.max_skew, duration=args.duration)

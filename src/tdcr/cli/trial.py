@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 from datetime import datetime
 from pathlib import Path
 
@@ -45,90 +44,30 @@ def _list(args) -> int:
 
 
 def _run(args) -> int:
-    from rclpy.parameter import Parameter
-    from tqdm import tqdm
+    import importlib
 
     from tdcr.acquisition.runner import payload_groups, select_trials
     from tdcr.description import load_robot
-    from tdcr.errors import ConfigError, TdcrError
-    from tdcr.nodes.recorder import RecorderNode, spin_guarded
-    from tdcr.nodes.trial_runner import TrialRunnerNode
+    from tdcr.errors import ConfigError
     from tdcr.paths import bags_dir
     from tdcr.trials import load_campaign
 
-    robot = load_robot(args.robot)
+    load_robot(args.robot)                      # fail on a bad description before anything starts
     campaign = load_campaign(args.campaign)
     trials = select_trials(campaign, payload_g=args.payload_g, ids=args.trial or None)
     groups = payload_groups(trials)
     if len(groups) > 1 and not args.all_payloads:
         raise ConfigError(f"campaign {campaign.name} mixes payloads ({', '.join(f'{g:g} g' for g, _ in groups)}): "
                           f"mount one and run it with --payload-g G (one bag per payload), or pass --all-payloads")
-    pay = groups[0][0] if len(groups) == 1 else "mixed"
-    name = args.record or f"{campaign.name}-{pay if isinstance(pay, str) else f'{pay:g}g'}-" \
-                          f"{datetime.now():%Y%m%d-%H%M%S}"
-    common = [Parameter("robot", value=str(args.robot or ""))]
-    runner_params = common + [Parameter("campaign", value=campaign.name), Parameter("settle_s", value=args.settle),
-                              Parameter("wait_driver", value=args.wait_driver)]
-    if args.release_tension is not None:
-        runner_params.append(Parameter("release_tension", value=float(args.release_tension)))
-    state: dict = {}
-    bar = tqdm(total=1, unit="frame", desc=f"{campaign.name} ({len(trials)} trials)", dynamic_ncols=True)
-
-    def on_event(ev) -> None:
-        if ev.phase == "start":
-            bar.set_postfix_str(f"{ev.trial_id} {ev.shape} {ev.payload_g:g} g")
-
-    def build():
-        nodes = []
-        if not args.no_record:
-            out = str(args.out or bags_dir())
-            state["recorder"] = RecorderNode(parameter_overrides=common + [
-                Parameter("bag", value=name), Parameter("out_dir", value=out),
-                Parameter("max_skew", value=float(args.max_skew))])
-            nodes.append(state["recorder"])
-        state["runner"] = TrialRunnerNode(trials=trials, on_event=on_event, parameter_overrides=runner_params)
-        bar.total = state["runner"].seq.total
-        nodes.append(state["runner"])
-        return nodes
-
-    def until() -> bool:
-        runner = state["runner"]
-        if not runner.started:
-            if "recorder" in state:   # the recorder must hear the first event (EVENT_QOS keeps it anyway)
-                end = time.monotonic() + 5.0
-                while runner.event_pub.get_subscription_count() == 0 and time.monotonic() < end:
-                    state["executor"].spin_once(timeout_sec=0.05)
-            runner.start(state["executor"])
-        bar.n = runner.seq.progress
-        bar.refresh()
-        return runner.done
-
-    def finish(executor, _nodes) -> None:
-        runner = state["runner"]
-        state["interrupted"] = not runner.done
-        if state["interrupted"]:
-            runner.stop("interrupted")          # tendons released first, then the bag closes
-        end = time.monotonic() + 0.5            # the release and last pairs reach the recorder
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
-        bar.n = runner.seq.progress
-        bar.close()
-
-    try:
-        spin_guarded(build, argv=["tdcr"], finish=finish, until=until,
-                     executor_hook=lambda ex: state.__setitem__("executor", ex))
-    except TdcrError:
-        bar.close()
-        runner = state.get("runner")
-        if runner is not None and runner.started:
-            runner.stop("error")
-        raise
-    runner = state["runner"]
-    done = runner.seq.completed
+    pay = f"{groups[0][0]:g}g" if len(groups) == 1 else "mixed"
+    name = args.record or f"{campaign.name}-{pay}-{datetime.now():%Y%m%d-%H%M%S}"
+    # the rclpy side lives in tdcr.nodes (layering: only nodes/ imports ROS), loaded by name as `tdcr up` does
+    session = importlib.import_module("tdcr.nodes.trial_runner").run_session
+    result = session(trials, campaign=campaign.name, robot=args.robot, bag=None if args.no_record else name,
+                     out_dir=args.out or bags_dir(), settle_s=args.settle, release_tension=args.release_tension,
+                     max_skew=args.max_skew, wait_driver=args.wait_driver)
+    done = result["completed"]
     print(f"trials completed: {len(done)}/{len(trials)}"
-          + (" (interrupted: tendons released)" if state.get("interrupted") else ""))
-    rec = state.get("recorder")
-    print(json.dumps({"campaign": campaign.name, "trials": len(trials), "completed": done,
-                      "interrupted": bool(state.get("interrupted")),
-                      "bag": str(rec.rec.path) if rec is not None else None}))
-    return 130 if state.get("interrupted") else 0
+          + (" (interrupted: tendons released)" if result["interrupted"] else ""))
+    print(json.dumps({"campaign": campaign.name, "trials": len(trials), **result}))
+    return 130 if result["interrupted"] else 0

@@ -220,6 +220,19 @@ def spin_guarded(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | N
     return 0
 
 
+def record(name: str, *, out_dir, robot=None, max_skew: float = 0.005, duration: float | None = None) -> int:
+    """`tdcr record NAME`: the recorder alone until Ctrl-C / SIGTERM (or `duration` seconds)."""
+    import time
+
+    from rclpy.parameter import Parameter
+
+    params = [Parameter("bag", value=name), Parameter("out_dir", value=str(out_dir)),
+              Parameter("max_skew", value=float(max_skew)), Parameter("robot", value=str(robot or ""))]
+    t_end = time.monotonic() + duration if duration else None
+    return spin_guarded(lambda: [RecorderNode(parameter_overrides=params)], argv=["tdcr"],
+                        until=(lambda: time.monotonic() > t_end) if t_end else None)
+
+
 def main(argv=None) -> int:
     try:
         return spin_guarded(lambda: [RecorderNode()], argv=argv)

@@ -108,6 +108,75 @@ class TrialRunnerNode(Node):
             self.stop("shutdown")
 
 
+def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str | None, out_dir, settle_s: float = 1.0,
+                release_tension: float | None = None, max_skew: float = 0.005, wait_driver: float = 10.0) -> dict:
+    """`tdcr trial run`: the runner and (unless bag is None) the recorder in one process, with a progress bar.
+
+    Ctrl-C / SIGTERM: the runner releases the tendons, 0.5 s later the recorder closes the bag.
+    """
+    from rclpy.parameter import Parameter
+    from tqdm import tqdm
+
+    from tdcr.nodes.recorder import RecorderNode, spin_guarded
+
+    common = [Parameter("robot", value=str(robot or ""))]
+    runner_params = common + [Parameter("campaign", value=campaign), Parameter("settle_s", value=float(settle_s)),
+                              Parameter("wait_driver", value=float(wait_driver))]
+    if release_tension is not None:
+        runner_params.append(Parameter("release_tension", value=float(release_tension)))
+    state: dict = {}
+    bar = tqdm(total=1, unit="frame", desc=f"{campaign} ({len(trials)} trials)", dynamic_ncols=True)
+
+    def on_event(ev: TrialEvent) -> None:
+        if ev.phase == "start":
+            bar.set_postfix_str(f"{ev.trial_id} {ev.shape} {ev.payload_g:g} g")
+
+    def build():
+        nodes = []
+        if bag is not None:
+            state["recorder"] = RecorderNode(parameter_overrides=common + [
+                Parameter("bag", value=bag), Parameter("out_dir", value=str(out_dir)),
+                Parameter("max_skew", value=float(max_skew))])
+            nodes.append(state["recorder"])
+        state["runner"] = TrialRunnerNode(trials=trials, on_event=on_event, parameter_overrides=runner_params)
+        bar.total = state["runner"].seq.total
+        nodes.append(state["runner"])
+        return nodes
+
+    def until() -> bool:
+        runner = state["runner"]
+        if not runner.started:
+            if "recorder" in state:   # the recorder should hear the first event (EVENT_QOS keeps it anyway)
+                end = time.monotonic() + 5.0
+                while runner.event_pub.get_subscription_count() == 0 and time.monotonic() < end:
+                    state["executor"].spin_once(timeout_sec=0.05)
+            runner.start(state["executor"])
+        bar.n = runner.seq.progress
+        bar.refresh()
+        return runner.done
+
+    def finish(executor, _nodes) -> None:
+        runner = state["runner"]
+        state["interrupted"] = not runner.done
+        if state["interrupted"]:
+            runner.stop("interrupted")          # tendons released first, then the bag closes
+        end = time.monotonic() + 0.5            # the release and the last pairs reach the recorder
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        bar.n = runner.seq.progress
+        bar.close()
+
+    try:
+        spin_guarded(build, argv=["tdcr"], finish=finish, until=until,
+                     executor_hook=lambda ex: state.__setitem__("executor", ex))
+    except TdcrError:
+        bar.close()
+        raise
+    rec = state.get("recorder")
+    return {"completed": list(state["runner"].seq.completed), "interrupted": bool(state.get("interrupted")),
+            "bag": str(rec.rec.path) if rec is not None else None}
+
+
 def main(argv=None) -> int:
     from tdcr.nodes.recorder import spin_guarded
 
