@@ -96,7 +96,7 @@ class EstimatorNode(Node):
         # Load shedding: a message that waited longer than this in the subscription queue (the input
         # outruns the node, e.g. 1 kHz on a busy CPU) is skipped and counted as "stale" instead of
         # estimated, so the backlog stays bounded. 0 = estimate every message however late (replays).
-        self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.2)) * 1e9)
+        self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.5)) * 1e9)
         self._marker_period = 1.0 / max(float(declare(self, "marker_rate", 30.0)), 1e-3)
         error_period = 1.0 / max(float(declare(self, "error_rate", 10.0)), 1e-3)
         # Datasets sample at mocap frames, so a hysteresis-aware model's history is kept at that spacing.
