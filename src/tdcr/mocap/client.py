@@ -40,6 +40,10 @@ log = logging.getLogger(__name__)
 REJECT_KINDS = ("truncated", "size_mismatch", "unknown_id", "malformed", "unversioned", "foreign", "unexpected")
 CONNECT_GRACE = 3.0  # s of unanswered CONNECTs before waiting for Motive becomes an ERROR
 RECEIVE_BUFFER = 4 * 1024 * 1024  # bytes; several seconds of 120 Hz frames, so a busy moment loses nothing
+# Linux: ask the kernel to attach its per-socket drop counter to each datagram (socket(7) SO_RXQ_OVFL),
+# so datagrams lost to a full receive buffer are counted instead of vanishing.
+SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)
+_ANCILLARY = socket.CMSG_SPACE(4)
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,7 @@ class NatNetClient:
         self._echo_sent: dict[int, float] = {}
         self._due: dict[str, float] = {}
         self._need_models = True
+        self._kernel_drops: dict[int, int] = {}
         self._started: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -104,6 +109,13 @@ class NatNetClient:
             raise MocapError(f"cannot resolve Motive's address {address!r}: {err}; set mocap.server_address "
                              f"in the rig file (config/rigs/*.yaml) or the node's server_address parameter") from err
 
+    @staticmethod
+    def _count_kernel_drops(sock: socket.socket) -> None:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
+        except OSError:  # not Linux: drops are then not visible
+            pass
+
     def _open(self) -> None:
         link = self.link
         try:
@@ -111,6 +123,7 @@ class NatNetClient:
             cmd.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER)
             cmd.bind((link.local_address, 0))
             cmd.setblocking(False)
+            self._count_kernel_drops(cmd)
             self._command = cmd
             if link.multicast:
                 data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
@@ -120,6 +133,7 @@ class NatNetClient:
                 data.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
                                 socket.inet_aton(link.multicast_group) + socket.inet_aton(link.local_address))
                 data.setblocking(False)
+                self._count_kernel_drops(data)
                 self._data = data
         except OSError as err:
             self._close()
@@ -191,13 +205,18 @@ class NatNetClient:
     def _drain(self, sock: socket.socket) -> None:
         for _ in range(1000):  # bounded, so housekeeping runs even under a flood
             try:
-                data, addr = sock.recvfrom(MAX_PACKET_SIZE + 1024)
+                data, ancillary, _flags, addr = sock.recvmsg(MAX_PACKET_SIZE + 1024, _ANCILLARY)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError as err:  # e.g. ICMP port unreachable surfacing as ECONNREFUSED when Motive is down
                 self.counts["socket_errors"] += 1
                 log.debug("NatNet socket error: %s", err)
                 return
+            for level, kind, value in ancillary:
+                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(value) >= 4:
+                    # The kernel's running count of datagrams this socket dropped (receive buffer full).
+                    self._kernel_drops[sock.fileno()] = int.from_bytes(value[:4], "little")
+                    self.counts["kernel_drops"] = sum(self._kernel_drops.values())
             self.handle(data, addr, self._clock())
 
     def handle(self, data: bytes, addr: tuple[str, int], arrival: float) -> None:
@@ -332,6 +351,7 @@ class NatNetClient:
             f" from {link.server_address}:{link.command_port}"
         values = {"state": self.state, "mode": where, "datagrams": str(c["datagrams"]), "frames": str(c["frames"]),
                   "rejected": str(self.rejected), "losses": str(c["losses"]), "recoveries": str(c["recoveries"]),
+                  "kernel_drops": str(c["kernel_drops"]),
                   "internal_errors": str(c["internal_errors"] + c["callback_errors"])}
         values.update({f"rejected_{k}": str(c[k]) for k in REJECT_KINDS})
         if info is not None:
