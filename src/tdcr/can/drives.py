@@ -119,8 +119,9 @@ class DriveGroup:
         self.guard.expect(c.cob_tpdo(1, nid), "tpdo", nid, self._tpdo1.length)
         self.guard.expect(c.cob_tpdo(2, nid), "tpdo", nid, self._tpdo2.length)
 
-        def heartbeat(state: int, link=link) -> None:
+        def heartbeat(state: int, link=link, node=node) -> None:
             link.t_heartbeat = time.monotonic()
+            link.hb_stamp = node.nmt.timestamp or 0.0
             link.nmt_code = state
             if state == 0:
                 link.booted.set()
@@ -327,8 +328,13 @@ class DriveGroup:
             self._rx.wait_for(lambda: self._rx_count >= want, timeout=0.6 * self.period)
         now = time.monotonic()
         sup = self.supervisor
+        bus_now = self.guard.bus_time
         for link in self.links:
-            sup.check_drive(link.index, heartbeat_age=now - link.t_heartbeat if link.t_heartbeat else None,
+            # Heartbeat age on the bus clock (the newest frame received): a host that was not scheduled
+            # for a while has simply not read the frames yet; a drive whose heartbeat stopped while the
+            # rest of the bus talks on is lost. A silent bus is caught by the unanswered SYNCs.
+            hb_age = bus_now - link.hb_stamp if link.hb_stamp else None
+            sup.check_drive(link.index, heartbeat_age=hb_age,
                             pdo_age=now - link.t_tpdo if link.t_tpdo else None,
                             displacement=self.units.inc_to_m(link.position_inc - link.zero_inc),
                             state=link.state, nmt=link.nmt, sync_misses=link.sync_misses)

@@ -51,6 +51,7 @@ class FrameGuard(can.Listener):
         self.last_dropped = ""
         self.last_error_frame = ""
         self.last_rx = 0.0                       # time.monotonic() of the last frame of any kind
+        self.bus_time = 0.0                      # receive timestamp of the last frame passed (bus clock)
         self._lock = threading.Lock()
 
     def expect(self, cob_id: int, kind: str, node_id: int = 0, length: int | None = None) -> None:
@@ -100,6 +101,8 @@ class FrameGuard(can.Listener):
             self._drop(HANDLER_ERROR, msg, f"{type(err).__name__}: {err}")
             return
         self.passed += 1
+        if msg.timestamp > self.bus_time:
+            self.bus_time = msg.timestamp
 
     def stats(self) -> dict[str, int]:
         return {"passed": self.passed, "foreign": self.foreign, "error_frames": self.error_frames,

@@ -34,6 +34,7 @@ class DriveLink:
         self.mode_display = 0
         self.t_tpdo = 0.0              # monotonic time of the last TPDO1
         self.t_heartbeat = 0.0         # monotonic time of the last heartbeat
+        self.hb_stamp = 0.0            # receive timestamp (bus clock) of the last heartbeat
         self.sync_misses = 0           # consecutive SYNCs this drive did not answer
         self.nmt_code: int | None = None
         self.booted = threading.Event()

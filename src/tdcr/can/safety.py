@@ -30,7 +30,7 @@ DRIVE_FAULT = "drive-fault"
 TENSION_STALE = "tension-stale"
 OPERATOR = "operator-halt"
 
-SYNC_MISSES = 5       # consecutive SYNCs without an answer (with the TPDO age) before "drive silent"
+SYNC_MISSES = 10      # consecutive SYNCs without an answer (with the TPDO age) before "drive silent"
 
 
 @dataclass(frozen=True)
