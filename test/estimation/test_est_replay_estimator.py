@@ -43,3 +43,17 @@ def test_replayed_bag_through_the_estimator(ros_context, executor, node_process,
     tips = np.array([[[p.position.x, p.position.y, p.position.z] for p in m.poses] for m in got])
     assert np.max(np.abs(tips - offline)) < 1e-5
     assert est_proc.alive()
+
+
+def test_looping_replay_stops_cleanly_on_ctrl_c(node_process, robot, tmp_path):
+    import time
+
+    write_bag(tmp_path / "loop", robot, tensions=tension_series(24, robot), rate=120.0)
+    proc = node_process("tdcr.cli.main", ["replay", str(tmp_path / "loop"), "--loop", "--quiet"], name="loop")
+    deadline = time.monotonic() + 60
+    while "rate 1 (loop)" not in proc.output() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)                                    # > 5 passes of the 0.2 s bag
+    assert proc.stop() == 0, proc.output()           # SIGINT, as Ctrl-C
+    summary = json.loads(proc.output().strip().splitlines()[-1])
+    assert summary["loops"] >= 3 and summary["published"] >= 3 * 24

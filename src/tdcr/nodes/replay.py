@@ -20,6 +20,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 
 from tdcr.description import load_robot
 from tdcr.errors import BagError, TdcrError
@@ -117,7 +118,9 @@ def _interrupt(*_args) -> None:
 def run_replay(argv=None, *, on_start: Callable[[ReplayNode], None] | None = None,
                on_message: Callable[[BagMessage], None] | None = None) -> int:
     """rclpy.init, play the bag in this thread while an executor serves the node, shut down at the end."""
-    rclpy.init(args=list(argv) if argv is not None else sys.argv)
+    # Python's own SIGINT handling (KeyboardInterrupt wherever the main thread is, even while the node
+    # is being built), not rclpy's, which would shut the context down under a half-built node.
+    rclpy.init(args=list(argv) if argv is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
     executor = SingleThreadedExecutor()
@@ -133,6 +136,8 @@ def run_replay(argv=None, *, on_start: Callable[[ReplayNode], None] | None = Non
         node.get_logger().info(f"replay done: {n} messages, worst lag {node.player.stats.max_lag * 1e3:.1f} ms")
         return 0
     except (KeyboardInterrupt, ExternalShutdownException):
+        if node is not None:
+            node.get_logger().info(f"replay interrupted after {node.player.stats.total} messages")
         return 0
     finally:
         if node is not None:
