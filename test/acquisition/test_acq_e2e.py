@@ -80,5 +80,9 @@ def test_c_trial_on_the_emulated_rig_recorded_summarised_extracted(node_process,
     bend = np.linalg.norm(truth[:, 1, :2] - truth[0, 1, :2], axis=1).max() * 1e3
     print(f"tip error vs twin: mean {err.mean():.3f} mm, p95 {np.percentile(err, 95):.3f} mm; distal tip moved {bend:.1f} mm")
     assert bend > 5.0                                 # the trial bent the robot
+    # mocap noise: 0.2 mm per axis, ~0.35 mm in 3-D; the emulated twin also steps at 120 Hz, so a frame
+    # shows tensions up to a frame old while the robot moves. In the holds (quasi-static) only noise is left.
     noise_mm = robot.mocap.noise_std * 1e3
     assert err.mean() < 3 * noise_mm * np.sqrt(3) + 0.3, err.mean()
+    still = np.r_[0.0, np.linalg.norm(np.diff(ds.tensions, axis=0), axis=1)] < 0.003
+    assert still.sum() > 20 and err[still].mean() < 3 * noise_mm * np.sqrt(3), err[still].mean()

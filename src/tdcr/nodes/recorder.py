@@ -19,6 +19,7 @@ from geometry_msgs.msg import PoseArray
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message, serialize_message
@@ -36,6 +37,13 @@ from tdcr.paths import bags_dir
 
 _ROS_TYPES = {bagio.JOINT_STATE: JointState, bagio.POSE_ARRAY: PoseArray, bagio.STRING: String,
               bagio.DIAGNOSTIC_ARRAY: DiagnosticArray, bagio.MARKER_ARRAY: MarkerArray}
+
+
+# The recorder's readers keep far more than the publishers' 1000: DDS threads receive and acknowledge
+# samples on their own, so a recorder starved of CPU for a while (2 shared cores) still finds them all
+# in its reader history instead of losing the oldest (~80 s at 240 Hz; a few MB per topic).
+RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
 
 
 def default_name() -> str:
@@ -56,12 +64,12 @@ class RecorderNode(Node):
         self._names = list(self.robot.tendon_names)
         sensor = dict(reliable=True, depth=SENSOR_QOS.depth)
         specs = [  # (spec, ROS QoS of the subscription)
-            (TopicSpec(t.tension, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
-            (TopicSpec(t.motor_state, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
-            (TopicSpec(t.motor_command, bagio.JOINT_STATE, **sensor), SENSOR_QOS),
-            (TopicSpec(t.mocap_tips, bagio.POSE_ARRAY, **sensor), SENSOR_QOS),
+            (TopicSpec(t.tension, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
+            (TopicSpec(t.motor_state, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
+            (TopicSpec(t.motor_command, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
+            (TopicSpec(t.mocap_tips, bagio.POSE_ARRAY, **sensor), RECORDER_QOS),
             (TopicSpec(t.sync_tension, bagio.JOINT_STATE, **sensor), None),   # we make it
-            (TopicSpec(t.estimate_tips, bagio.POSE_ARRAY, **sensor), SENSOR_QOS),
+            (TopicSpec(t.estimate_tips, bagio.POSE_ARRAY, **sensor), RECORDER_QOS),
             (TopicSpec(t.estimate_markers, bagio.MARKER_ARRAY, reliable=True, depth=10), SENSOR_QOS),
             (TopicSpec(t.trial_event, bagio.STRING, transient_local=True, depth=EVENT_QOS.depth), EVENT_QOS),
             (TopicSpec(t.diagnostics, bagio.DIAGNOSTIC_ARRAY, depth=DIAGNOSTICS_QOS.depth), DIAGNOSTICS_QOS),
