@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 from tdcr.mocap.protocol import FrameSuffix
 
+MAX_AGE = 10.0   # s: a synchronised exposure stamp older than this at arrival means the clocks jumped
+
 
 @dataclass(frozen=True)
 class EchoSample:
@@ -107,9 +109,10 @@ class StampMapper:
         synced = self.sync.to_local(ticks)
         if synced is not None:
             synced -= minus
-            # A stamp after the arrival, or older than a second, means the clocks jumped (e.g. Motive's PC
-            # rebooted): fall back until new echo samples arrive.
-            if arrival - 1.0 < synced <= arrival + self.tolerance:
+            # A stamp after the arrival, or older than MAX_AGE, means the clocks jumped (e.g. Motive's PC
+            # rebooted): fall back until new echo samples arrive. (An overloaded node can receive frames a
+            # second or more late; their synchronised stamps are still right, so MAX_AGE is generous.)
+            if arrival - MAX_AGE < synced <= arrival + self.tolerance:
                 self.counts[self.SYNC] += 1
                 return min(synced, arrival), self.SYNC
         if suffix.transmit_ticks >= ticks:
