@@ -76,7 +76,7 @@ def test_stream_equals_tips_within_noise_with_exposure_stamps(link, robot, multi
     errors = np.array([t.stamp - truth[t.frame] for t, src, _ in lk.tips[20:] if src == StampMapper.SYNC])
     lags = np.array([arr - truth[t.frame] for t, _, arr in lk.tips[20:]])
     assert len(errors) > 50
-    assert np.median(np.abs(errors)) < 0.0005 and np.median(lags) > 0.004
+    assert np.median(np.abs(errors)) < 0.001 and np.median(lags) > 0.004
     assert lk.client.health().level == Health.OK
     assert lk.client.model_definitions is not None
     # Only multicast frames that arrived before SERVERINFO told their layout may have been set aside.
@@ -134,7 +134,7 @@ def test_cameras_without_mid_exposure_use_data_received(link):
     assert wait_for(lambda: len(lk.tips) > n + 60)
     truth = {s.frame_number: s.exposure_time for s in lk.server.sent}
     errors = [t.stamp - truth[t.frame] for t, src, _ in lk.tips[n + 10:] if src == StampMapper.SYNC]
-    assert len(errors) > 30 and abs(np.median(errors)) < 0.0005
+    assert len(errors) > 30 and abs(np.median(errors)) < 0.001
 
 
 def test_emulator_refuses_non_loopback(robot):

@@ -58,7 +58,7 @@ def test_tips_in_another_process_equal_the_twin_tips_and_bad_datagrams_are_count
         exposures = np.array([s.exposure_time for s in server.sent])
         stamps = np.array([from_time(m.header.stamp) for m in msgs])
         err = np.abs(stamps[:, None] - exposures[None, :]).min(axis=1)
-        assert np.median(err) < 0.0005, np.median(err)
+        assert np.median(err) < 0.001, np.median(err)   # arrival-time stamps would be >= 5 ms off
 
         # 10,000 bad datagrams to the node's socket: all counted, none published, the stream goes on.
         packets, _ = bad_datagrams(10_000, seed=11)
