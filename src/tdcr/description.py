@@ -116,6 +116,8 @@ class Limits(_Model):
 class RigidBody(_Model):
     name: str
     id: Annotated[int, Field(ge=0)]
+    # Track this tip as one labeled marker instead (NatNet id: model id << 16 | marker id); None = rigid body.
+    labeled_marker: Annotated[int, Field(ge=0)] | None = None
 
 
 class RigidTransform(_Model):

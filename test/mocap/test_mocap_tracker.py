@@ -117,3 +117,20 @@ def test_stamp_falls_back_to_latency_fields_then_arrival():
     late = FrameSuffix(mid_exposure_ticks=int(60.0 * 10_000_000), transmit_ticks=int(60.005 * 10_000_000))
     stamp, source = mapper.map(late, arrival=50.0)
     assert source == StampMapper.LATENCY and stamp == pytest.approx(49.995)
+
+
+def test_tips_can_be_labeled_markers_instead_of_rigid_bodies(robot):
+    from tdcr.mocap.protocol import LabeledMarker
+
+    bodies = robot.mocap.rigid_bodies
+    cfg = bodies.model_copy(update={"distal": bodies.distal.model_copy(update={"labeled_marker": (5 << 16) | 3})})
+    robot = robot.model_copy(update={"mocap": robot.mocap.model_copy(update={"rigid_bodies": cfg})})
+    tr = TipTracker(robot)
+    marker = LabeledMarker((5 << 16) | 3, D_WORLD, 0.01, 0x04)
+    occluded = LabeledMarker((5 << 16) | 3, D_WORLD, 0.01, 0x05)
+    base = frame(1, dist_valid=False)        # the distal rigid body is ignored: the marker is used
+    tips = tr.update(MocapFrame(1, rigid_bodies=base.rigid_bodies, labeled_markers=(marker,)), 1.0)
+    assert np.allclose(tips.distal, robot.mocap.world_to_base.apply(np.array(D_WORLD)))
+    assert tr.update(MocapFrame(2, rigid_bodies=base.rigid_bodies, labeled_markers=(occluded,)), 2.0) is None
+    assert tr.update(MocapFrame(3, rigid_bodies=base.rigid_bodies), 3.0) is None
+    assert (tr.counts["distal_occluded"], tr.counts["distal_missing"]) == (1, 1)

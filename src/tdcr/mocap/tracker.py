@@ -31,6 +31,8 @@ class TipTracker:
         bodies = robot.mocap.rigid_bodies
         self.names = (bodies.proximal.name, bodies.distal.name)
         self.configured_ids = (bodies.proximal.id, bodies.distal.id)
+        # Tips tracked as single labeled markers instead of rigid bodies (None: rigid body).
+        self.markers = (bodies.proximal.labeled_marker, bodies.distal.labeled_marker)
         self.ids = self.configured_ids
         self.transform = robot.mocap.world_to_base
         self._rotation = self.transform.matrix()
@@ -91,17 +93,18 @@ class TipTracker:
         if not self._sequence(frame.frame_number):
             return None
         points, valid = [], []
-        for tip, body_id in zip(TIPS, self.ids):
-            rb = frame.rigid_body(body_id)
-            if rb is None:
+        for tip, body_id, marker_id in zip(TIPS, self.ids, self.markers):
+            found = self._observe(frame, body_id, marker_id)
+            if found is None:
                 self.counts[f"{tip}_missing"] += 1
                 valid.append(False)
                 points.append(None)
                 continue
-            if not rb.tracking_valid:
+            position, tracked = found
+            if not tracked:
                 self.counts[f"{tip}_occluded"] += 1
-            valid.append(rb.tracking_valid)
-            points.append(rb.position)
+            valid.append(tracked)
+            points.append(position)
         ok = all(valid)
         self.last_valid = (valid[0], valid[1])
         self._recent.append(ok)
@@ -116,6 +119,17 @@ class TipTracker:
         self.counts["published"] += 1
         self.meter.tick(time.monotonic())
         return TipPair(stamp=stamp, proximal=base[0], distal=base[1], valid=True, frame=frame.frame_number)
+
+    @staticmethod
+    def _observe(frame: MocapFrame, body_id: int, marker_id: int | None):
+        """(position, tracked) of a tip's rigid body, or of its labeled marker; None if absent."""
+        if marker_id is None:
+            rb = frame.rigid_body(body_id)
+            return None if rb is None else (rb.position, rb.tracking_valid)
+        for m in frame.labeled_markers:
+            if m.id == marker_id:
+                return m.position, not m.occluded
+        return None
 
     @property
     def occlusion_fraction(self) -> float:
