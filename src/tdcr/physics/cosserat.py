@@ -3,7 +3,7 @@
 Formulation (Rucker & Webster 2011, IEEE T-RO 27(6), in "cut" form, with disk-wise tendon routing).
 Cut the robot at arc length s and balance the part distal of the cut: rod *and* the tendon pieces
 that cross the cut. Tendon/disk contact forces, hole friction and the knots at the termination disks
-are then internal, and the rod's internal moment (force the distal part exerts on the proximal one) is
+are then internal, and the rod's internal moment (exerted by the distal part on the proximal one) is
 
     m(s) = H(s) - sum_i tau_i(s) (A_i - p(s)) x e_i                                   (1)
 
@@ -19,9 +19,10 @@ and is continuous at the disks (a point weight adds the same moment to M and p x
 inextensible and unshearable (v = e3; the paper neglects extension, Sec. III), p' = R e3, R' = R[u]x,
 and the constitutive law K u = R^T m with K = diag(EI, EI, GJ)(s) gives u algebraically from (1):
 a varying EI(s) enters exactly, with no K'(s) term to drop and no jump condition at a diameter step.
-The chord directions e_i depend on the next disk's pose, so they are an input here (in the frame of
-the proximal disk) and are iterated to a fixed point by the caller (tdcr.physics.statics).
-Unknowns of the shooting: H(0) (3); residual: H(L) - M_tip.
+The chord directions e_i depend on the next disk's pose, so they are an input of `integrate` (in the
+frame of the proximal disk) and `equilibrium` iterates them to a fixed point around the shooting.
+Unknowns of the shooting: H(0) (3) only, since the base force F(0) is known in advance (the weight
+distal of the cut does not depend on the shape); residual: H(L) - M_tip.
 
 All compiled kernels live in this one file on purpose: numba's on-disk cache (cache=True) is keyed on
 the file of each function, so a kernel calling a kernel of another file would keep a stale copy.
