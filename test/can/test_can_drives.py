@@ -171,3 +171,35 @@ def test_set_zero_moves_the_travel_window(robot, rig_and_group):
     lim = rig.drives[0].param(0x607D, 2)
     assert lim == group.links[0].zero_inc + group.units.m_to_inc(robot.actuators.travel_max)
     assert np.isfinite(group.states()[0].position)
+
+
+def test_lost_tension_feedback_halts(robot):
+    import threading
+
+    from tdcr.can.safety import TENSION_STALE
+
+    chan = f"test_can_{uuid.uuid4().hex[:8]}"
+    rig = EmulatedRig(robot, channel=chan, twin=False, noise=False, mocap=False).start()
+    group = DriveGroup(robot, can.Bus(interface="virtual", channel=chan), DriverSettings(tension_timeout=0.3))
+    feeding = threading.Event()
+    feeding.set()
+
+    def feed():
+        while feeding.is_set():
+            group.on_tension(rig.tensions())
+            time.sleep(0.02)
+
+    th = threading.Thread(target=feed, daemon=True)
+    try:
+        group.start()
+        with pytest.raises(CanError, match="no tension feedback"):
+            group.enable()                        # nobody watches the tensions yet: refuse
+        th.start()
+        group.enable()
+        feeding.clear()                           # the load-cell path dies
+        assert wait_for(lambda: group.halted, timeout=3.0)
+        assert group.supervisor.latched.cause == TENSION_STALE
+    finally:
+        feeding.clear()
+        group.close()
+        rig.stop()

@@ -148,6 +148,9 @@ def test_emcy_heartbeat_and_silence_through_services(stack, robot):
         assert cause in s.driver.group.supervisor.latched.message
         assert until(lambda: "HALTED" in (diag_values(s.got, "motor safety")[0].message
                                                      if diag_values(s.got, "motor safety")[0] else ""), 5.0)
+        if cause == "drive":     # bus silence: the load-cell node calls its data stale
+            assert until(lambda: (diag_values(s.got, "load cells")[0] or type("", (), {"level": b""})).level
+                         == bytes([3]), 5.0)
         restore()
         time.sleep(0.3)
         res = s.call("recover")
@@ -235,8 +238,9 @@ def test_sim_rig_process_publishes_both_topics(ros_context, executor, node_proce
     import rclpy
 
     chan = f"test_can_{uuid.uuid4().hex[:8]}"
-    proc = node_process("tdcr.nodes.sim_rig", ["--ros-args", "-p", f"can_channel:={chan}",
-                                               "-p", "mocap_command_port:=0", "-p", "mocap_data_port:=0"])
+    # the twin and Motive are other tests' business (their first solve may compile numba code for a minute)
+    proc = node_process("tdcr.nodes.sim_rig", ["--ros-args", "-p", f"can_channel:={chan}", "-p", "twin:=false",
+                                               "-p", "mocap:=false"])
     node = rclpy.create_node("test_can_sim_listener", context=ros_context)
     executor.add_node(node)
     times = {"state": [], "tension": []}
@@ -246,7 +250,7 @@ def test_sim_rig_process_publishes_both_topics(ros_context, executor, node_proce
                              lambda m: times["tension"].append(time.monotonic()), SENSOR_QOS)
     from rostools import spin_until
 
-    assert spin_until(executor, lambda: len(times["state"]) > 300 and len(times["tension"]) > 600, 40.0), \
+    assert spin_until(executor, lambda: len(times["state"]) > 300 and len(times["tension"]) > 600, 60.0), \
         proc.output()[-3000:]
     for key, nominal in (("state", 125.0), ("tension", robot.loadcells.rate)):
         t = np.asarray(times[key][-250:])

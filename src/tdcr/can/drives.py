@@ -109,6 +109,8 @@ class DriveGroup:
         self.commands_accepted = 0
         self.commands_rejected = 0
         self.last_rejection = ""
+        self._seen_bad = (0, 0)
+        self._bad_time = 0.0
 
     # -- wiring -------------------------------------------------------------------------------
     def _wire(self, link: DriveLink, node: canopen.RemoteNode) -> None:
@@ -547,7 +549,10 @@ class DriveGroup:
             level = max(level, Health.WARN)
         out.append(Health("motor driver", level, mode if self.started else "not brought up", values))
         g = self.guard.stats()
-        gl = Health.WARN if self.guard.dropped_total or self.guard.error_frames else Health.OK
+        bad = (self.guard.dropped_total, self.guard.error_frames)
+        if bad != self._seen_bad:                   # WARN for 10 s after new bad frames, then OK again
+            self._seen_bad, self._bad_time = bad, now
+        gl = Health.WARN if self._bad_time and now - self._bad_time < 10.0 else Health.OK
         out.append(Health("motor CAN bus", gl, f"{self.guard.dropped_total} frames dropped, "
                                                f"{self.guard.error_frames} error frames",
                           {**{k: str(v) for k, v in g.items()}, "last_dropped": self.guard.last_dropped,

@@ -34,6 +34,7 @@ BAD_STATUS = "bad_status"        # reserved status bits set: not a frame of this
 REMOTE = "remote"
 EXTENDED = "extended_id"
 UNPAIRED = "unpaired"            # a frame whose partner (same counter) never came
+RECENT_LOSS = 10.0               # s a loss keeps the diagnostics at WARN
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,8 @@ class LoadCellReader(can.Listener):
         self.last: TensionSample | None = None
         self.last_rx = 0.0           # monotonic time of the last complete sample
         self.meter = RateMeter()
+        self._seen_losses = (0, 0)
+        self._loss_time = 0.0
         self._tare_lock = threading.Lock()
         self._tare_buf: list[np.ndarray] | None = None
         self._tare_want = 0
@@ -260,8 +263,12 @@ class LoadCellReader(can.Listener):
             return [Health("load cells", Health.ERROR, "DAQ reports an ADC fault", values)]
         if self.last is not None and self.last.over_range:
             return [Health("load cells", Health.ERROR, f"over-range (|T| >= {self.range:.1f} N)", values)]
-        if self.lost or dropped:
-            return [Health("load cells", Health.WARN, f"{self.lost} samples lost, {dropped} frames dropped", values)]
+        total = (self.lost, dropped)
+        if total != self._seen_losses:               # WARN for RECENT_LOSS s after new losses, then OK again
+            self._seen_losses, self._loss_time = total, now
+        if self._loss_time and now - self._loss_time < RECENT_LOSS:
+            return [Health("load cells", Health.WARN, f"{self.lost} samples lost, {dropped} frames dropped "
+                                                      f"(last within {RECENT_LOSS:.0f} s)", values)]
         return [Health("load cells", Health.OK, f"{self.meter.rate(now):.0f} Hz", values)]
 
     def stop(self) -> None:

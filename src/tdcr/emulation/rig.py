@@ -190,8 +190,7 @@ class EmulatedRig:
         self.network.connect()
         for d in self.drives:
             d.power_on()
-        if self.twin is not None:
-            self._twin_body(time.monotonic(), 0.0)   # the rest shape before anyone asks for tips
+        # the twin's first solve (and a numba compile) runs in its own thread: the CAN side comes up at once
         self._t_start, self._cpu_start = time.monotonic(), time.process_time()
         self._tick.start()
         self._twin_loop.start()

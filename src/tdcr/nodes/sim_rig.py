@@ -3,7 +3,8 @@ plus the motor driver and load-cell nodes on that in-process bus. What `tdcr up`
 
 Parameters: robot, rig (as every node), can_channel (default: the rig's), payload_g (initial
 payload; afterwards the payload follows payload_g of /tdcr/trial/event), mocap (serve the emulated
-Motive on the rig's ports, or mocap_command_port / mocap_data_port), seed, auto_enable (default true: the drives come up enabled, holding).
+Motive on the rig's ports, or mocap_command_port / mocap_data_port), twin (step the
+DigitalTwin), seed, auto_enable (default true: the drives come up enabled, holding).
 """
 
 from __future__ import annotations
@@ -33,11 +34,12 @@ class SimRigNode(Node):
         channel = declare(self, "can_channel", "") or None
         payload_g = float(declare(self, "payload_g", 0.0))
         mocap = bool(declare(self, "mocap", True))
+        twin = bool(declare(self, "twin", True))           # false: tensions only, tips stay at rest
         seed = int(declare(self, "seed", 0))
         ports = (int(declare(self, "mocap_command_port", rig.mocap.command_port)),
                  int(declare(self, "mocap_data_port", rig.mocap.data_port)))   # 0: ephemeral (tests)
         self.rig = EmulatedRig(robot, rig, channel=channel, payload_kg=payload_g * 1e-3, seed=seed, mocap=mocap,
-                               mocap_ports=ports)
+                               mocap_ports=ports, twin=twin)
         self.rig.start()
         self.create_subscription(String, robot.topics.trial_event, self._on_event, EVENT_QOS)
         self.diagnostics = DiagnosticsPublisher(self, self.rig.health, topic=robot.topics.diagnostics,
