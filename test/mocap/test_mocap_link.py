@@ -160,28 +160,28 @@ def test_no_motive_is_an_error_after_the_grace_period(monkeypatch):
 
 
 def test_datagrams_lost_in_a_full_receive_buffer_are_counted(robot):
-    """A stalled receiver (here: a frame callback that blocks once) loses datagrams; the kernel's count shows them."""
+    """A stalled receiver (a frame callback that blocks until the flood is over) loses datagrams; the kernel's
+    count of them reaches /diagnostics, so nothing is lost silently."""
     import socket
     import threading
 
-    stall = threading.Event()
+    stalled, release = threading.Event(), threading.Event()
 
     def on_frame(*_a):
-        if not stall.is_set():
-            stall.set()
-            time.sleep(1.0)
+        if not stalled.is_set():
+            stalled.set()
+            release.wait(10.0)
 
     with MotiveServer(robot, tips=lambda: (PROX, DIST)) as server, \
             NatNetClient(LinkSettings(command_port=server.command_port), on_frame=on_frame) as c:
-        assert wait_for(stall.is_set)
-        junk = b"\x63\x00\x00\x00" * 8              # 32 bytes, unknown id 99
+        assert wait_for(stalled.is_set)
+        junk = b"\x63\x00\x00\x00" * 8               # 32 bytes, unknown id 99
+        n = 40_000                                     # ~40 MB of kernel buffer space > the 8 MB granted
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        n = 0
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 0.6:         # flood while the receiver sleeps
-            for _ in range(500):
-                s.sendto(junk, ("127.0.0.1", c.local_port))
-            n += 500
+        for _ in range(n):
+            s.sendto(junk, ("127.0.0.1", c.local_port))
         s.close()
+        release.set()
         assert wait_for(lambda: c.counts["unknown_id"] + c.counts["kernel_drops"] >= n, timeout=10)
         assert c.counts["kernel_drops"] > 0 and c.counts["unknown_id"] <= n
+        assert c.health().values["kernel_drops"] == str(c.counts["kernel_drops"])
