@@ -134,6 +134,9 @@ class DriveGroup:
             link.last_emcy = f"0x{err.code:04X} {text}"
             if err.code & 0xFF00:
                 link.last_error = link.last_emcy
+                # an error EMCY means the drive went to FAULT (CiA 402 fault reaction); note it before
+                # the next TPDO says so, so an enable/recover in between does not act on a stale state
+                link.statusword = c.STATUSWORD_OF["FAULT"]
             self.supervisor.on_emcy(link.tendon, link.node_id, err.code, text)
 
         node.nmt.add_heartbeat_callback(heartbeat)
@@ -410,11 +413,15 @@ class DriveGroup:
             raise CanError("no tension feedback: start the load-cell node (over-tension must be watched "
                            "before the drives are enabled), or set tension_timeout 0")
         self._hold_in_position_mode()
+        t_req = time.monotonic()
         with self._lock:
             for link in self.links:
                 link.want_state = OE
                 link.fault_reset = True
-        if not self._wait(lambda: all(l.state == OE for l in self.links) or sup.halted, self.settings.state_timeout):
+        # OE as reported by a TPDO of a SYNC sent after the request (not a state from before it)
+        fresh = t_req + self.period
+        if not self._wait(lambda: all(l.state == OE and l.t_tpdo > fresh for l in self.links) or sup.halted,
+                          self.settings.state_timeout):
             states = ", ".join(f"{l.tendon}: {l.state}" for l in self.links)
             with self._lock:
                 for link in self.links:
