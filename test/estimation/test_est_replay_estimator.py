@@ -54,6 +54,8 @@ def test_looping_replay_stops_cleanly_on_ctrl_c(node_process, robot, tmp_path):
     while "rate 1 (loop)" not in proc.output() and time.monotonic() < deadline:
         time.sleep(0.2)
     time.sleep(1.0)                                    # > 5 passes of the 0.2 s bag
-    assert proc.stop() == 0, proc.output()           # SIGINT, as Ctrl-C
-    summary = json.loads(proc.output().strip().splitlines()[-1])
+    rc = proc.stop()                                 # SIGINT, as Ctrl-C
+    out = proc.log_path.read_text()
+    assert rc == 0, out
+    summary = json.loads(out.strip().splitlines()[-1])
     assert summary["loops"] >= 3 and summary["published"] >= 3 * 24

@@ -124,11 +124,19 @@ def run_replay(argv=None, *, on_start: Callable[[ReplayNode], None] | None = Non
     signal.signal(signal.SIGTERM, _interrupt)
     node = None
     executor = SingleThreadedExecutor()
-    spinner = None
+    done = threading.Event()
+
+    def serve() -> None:   # parameter services etc.; a loop we can end and join (no C++ thread left over)
+        while not done.is_set():
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except (ExternalShutdownException, Exception):  # noqa: BLE001 -- shutting down
+                if done.is_set() or not rclpy.ok():
+                    return
+    spinner = threading.Thread(target=serve, daemon=True, name="replay-executor")
     try:
         node = ReplayNode()
         executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, daemon=True, name="replay-executor")
         spinner.start()
         if on_start is not None:
             on_start(node)
@@ -140,8 +148,11 @@ def run_replay(argv=None, *, on_start: Callable[[ReplayNode], None] | None = Non
             node.get_logger().info(f"replay interrupted after {node.player.stats.total} messages")
         return 0
     finally:
+        done.set()
         if node is not None:
             node.close()
+        if spinner.is_alive():
+            spinner.join(timeout=5.0)
         executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
