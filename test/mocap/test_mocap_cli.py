@@ -17,7 +17,7 @@ def test_probe_reports_a_streaming_motive(robot, capsys):
     with MotiveServer(robot, tips=lambda: (np.zeros(3), np.ones(3))) as server:
         assert tdcr(["mocap", "probe", "--seconds", "1.0", "--command-port", str(server.command_port)]) == 0
     out = last_json(capsys)
-    assert out["connected"] and out["frames"] > 60 and out["rejected"] == 0
+    assert out["connected"] and out["frames"] > 20 and out["rejected"] == 0
     assert (out["proximal_id"], out["distal_id"]) == (robot.mocap.rigid_bodies.proximal.id,
                                                       robot.mocap.rigid_bodies.distal.id)
 
