@@ -68,11 +68,15 @@ def test_tips_in_another_process_equal_the_twin_tips_and_bad_datagrams_are_count
 
         def counted():
             link = lis.last("mocap link")
-            return link is not None and int(link[2]["rejected"]) >= 10_000 and len(lis.tips) > n_before + 60
+            return link is not None and int(link[2]["rejected"]) + int(link[2]["kernel_drops"]) >= 10_000 \
+                and len(lis.tips) > n_before + 60
 
         assert spin_until(executor, counted, timeout=20), (lis.last("mocap link"), proc.output())
         level, _, values = lis.last("mocap link")
-        assert int(values["rejected"]) == 10_000 and values["internal_errors"] == "0" and level == 0
+        # Every one is counted: rejected, or (only if this machine stalled the node for > 1 s) dropped by the
+        # kernel from the full receive buffer, which the node counts too.
+        assert int(values["rejected"]) <= 10_000 <= int(values["rejected"]) + int(values["kernel_drops"])
+        assert int(values["kernel_drops"]) < 1000 and values["internal_errors"] == "0" and level == 0
         assert proc.alive()
         tips_status = lis.last("mocap tips")
         assert int(tips_status[2]["published"]) >= 150
