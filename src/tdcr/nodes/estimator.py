@@ -13,6 +13,7 @@ import math
 import struct
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from geometry_msgs.msg import Point, Pose, PoseArray
@@ -23,7 +24,7 @@ from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr.description import load_robot
-from tdcr.errors import TdcrError
+from tdcr.errors import ModelError, TdcrError
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
 from rclpy.serialization import serialize_message
 
@@ -79,8 +80,6 @@ class RawPoseArray:
 class EstimatorNode(Node):
     def __init__(self, **node_kwargs) -> None:
         super().__init__("tdcr_estimator", **node_kwargs)
-        from tdcr.estimation.predictor import load_predictor  # imports torch: keep it out of module import
-
         robot = self.robot = load_robot(declare(self, "robot", "") or None)
         declare(self, "rig", "sim")
         model_path = declare(self, "model", "") or str(models_dir() / "gaanet.pt")
@@ -101,6 +100,11 @@ class EstimatorNode(Node):
         error_period = 1.0 / max(float(declare(self, "error_rate", 10.0)), 1e-3)
         # Datasets sample at mocap frames, so a hysteresis-aware model's history is kept at that spacing.
         history_period = 1.0 / robot.mocap.rate
+
+        if not Path(model_path).is_file():   # before torch is imported: a typo fails in a second
+            raise ModelError(f"model file {model_path} does not exist; train one with `tdcr train` "
+                             "or pass the parameter model:=PATH")
+        from tdcr.estimation.predictor import load_predictor  # imports torch: only once the file is there
 
         self.predictor, notes = load_predictor(model_path, robot=robot, device=device, fast=fast,
                                                history_period=history_period)
