@@ -9,9 +9,6 @@ stops everything cleanly, and says where the bag, its QA summary and the plot ar
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-import time
 from datetime import datetime
 from pathlib import Path
 
@@ -46,72 +43,15 @@ def _demo(args) -> int:
     code = 1
     try:
         group.start()
-        code = _run_trials(args, robot, env, lock.domain, group, name, live)
+        from tdcr.nodes.demo import watch_campaign   # the rclpy side lives in tdcr.nodes
+
+        code = watch_campaign(robot=robot, env=env, domain=lock.domain, group=group, live=live,
+                              campaign=args.campaign, bag_name=name, robot_path=args.robot,
+                              startup_timeout=args.startup_timeout, table=_table)
     finally:
         group.stop()
         lock.release()
     return _report(robot, bags_dir() / name, model_path, live, code)
-
-
-def _run_trials(args, robot, env, domain, group, name, live) -> int:
-    import rclpy
-    from geometry_msgs.msg import PoseArray
-    from rich.console import Console
-    from rich.live import Live
-    from sensor_msgs.msg import JointState
-
-    from tdcr.errors import TdcrError
-    from tdcr.estimation.accuracy import parse_error_fields
-    from tdcr.nodes.common import SENSOR_QOS
-
-    console = Console()
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    node = rclpy.create_node("tdcr_demo", context=ctx)
-    executor = rclpy.executors.SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    t = robot.topics
-    counts = {t.tension: 0, t.mocap_tips: 0, t.estimate_tips: 0}
-    for topic, msg_type in ((t.tension, JointState), (t.mocap_tips, PoseArray), (t.estimate_tips, PoseArray)):
-        node.create_subscription(msg_type, topic, lambda _m, k=topic: counts.__setitem__(k, counts[k] + 1), SENSOR_QOS)
-
-    def on_error(msg) -> None:
-        live["error"] = parse_error_fields(msg.name, msg.effort)
-
-    node.create_subscription(JointState, t.estimate_error, on_error, SENSOR_QOS)
-    try:
-        deadline = time.monotonic() + args.startup_timeout
-        while not all(counts.values()):
-            if time.monotonic() > deadline:
-                missing = [k for k, v in counts.items() if not v]
-                raise TdcrError(f"the stack did not come up within {args.startup_timeout:.0f} s: nothing on "
-                                f"{', '.join(missing)} (see the node output above)")
-            dead = group.poll()
-            if dead:
-                raise TdcrError(f"{dead} exited during start-up (see its output above)")
-            executor.spin_once(timeout_sec=0.05)
-        console.print(f"[demo] stack up: {', '.join(counts)} flowing; running campaign '{args.campaign}'")
-        trial = subprocess.Popen([sys.executable, "-m", "tdcr", "trial", "run", "--campaign", args.campaign,
-                                  "--record", name, "--all-payloads",
-                                  *(["--robot", str(args.robot)] if args.robot else [])], env=env)
-        with Live(_table(live, counts), console=console, refresh_per_second=4, transient=False) as view:
-            last = 0.0
-            while trial.poll() is None:
-                executor.spin_once(timeout_sec=0.05)
-                if time.monotonic() - last > 0.25:
-                    view.update(_table(live, counts))
-                    last = time.monotonic()
-                dead = group.poll()
-                if dead:
-                    trial.terminate()
-                    raise TdcrError(f"{dead} exited during the trial (see its output above)")
-            view.update(_table(live, counts))
-        live["counts"] = dict(counts)
-        return trial.returncode
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
 
 
 def _table(live: dict, counts: dict):
