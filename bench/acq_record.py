@@ -105,6 +105,7 @@ def bare_subscriber() -> None:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--queue-depth", type=int, default=20000, help="the recorder's reader history depth")
     ap.add_argument("--role", choices=["publisher", "bare"], default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "publisher":
@@ -118,7 +119,7 @@ def main() -> int:
     env.setdefault("ROS_DOMAIN_ID", str(150 + os.getpid() % 50))
     out = Path(tempfile.mkdtemp(prefix="tdcr-bench-"))
     rec = subprocess.Popen([sys.executable, "-m", "tdcr.nodes.recorder", "--ros-args", "-p", "bag:=bench",
-                            "-p", f"out_dir:={out}"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            "-p", f"out_dir:={out}", "-p", f"queue_depth:={args.queue_depth}"], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     bare = subprocess.Popen([sys.executable, str(HERE), "--role", "bare"], env=env, stdout=subprocess.PIPE, text=True)
     time.sleep(2.0)
     pub = subprocess.Popen([sys.executable, str(HERE), "--role", "publisher", "--seconds", str(args.seconds)],
@@ -130,6 +131,22 @@ def main() -> int:
     wall = time.monotonic() - w0
     c_rec, c_bare = cpu_seconds(rec.pid) - c_rec0, cpu_seconds(bare.pid) - c_bare0
     sent = json.loads(pub_out.strip().splitlines()[-1])
+    # a starved recorder may still be working through its queue: wait until it stops growing (the
+    # recorder refreshes recorder_state.json every second) before stopping it
+    state_file = out / "bench" / "recorder_state.json"
+    last, still, waited = None, 0, 0.0
+    while still < 5 and waited < 300:
+        time.sleep(1.0)
+        waited += 1.0
+        try:
+            now = json.loads(json.loads(state_file.read_text())["custom_data"]["tdcr.recorder"])["written"]
+        except (OSError, ValueError, KeyError):
+            continue
+        if all(now.get(k, 0) >= v for k, v in sent.items()):
+            break
+        still = still + 1 if now == last else 0
+        last = now
+    fig_drain = waited
     rec.send_signal(signal.SIGINT)
     bare.send_signal(signal.SIGINT)
     rec_log, _ = rec.communicate(timeout=300)
@@ -144,7 +161,7 @@ def main() -> int:
     size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
     minutes = args.seconds / 60.0
     fig = {
-        "seconds": args.seconds,
+        "seconds": args.seconds, "queue_depth": args.queue_depth, "load_average_1min": os.getloadavg()[0],
         "published": sent, "recorded": {k: topics.get(k, ("", 0))[1] for k in sent},
         "lost_messages": sum(max(0, v) for v in lost.values()),
         "recorder_reported_lost": report["lost_messages"],
@@ -153,6 +170,7 @@ def main() -> int:
         "recorder_cpu_share": round(c_rec / wall, 4), "bare_subscriber_cpu_share": round(c_bare / wall, 4),
         "recorder_vs_bare_cpu_ratio": round(c_rec / c_bare, 2) if c_bare > 0 else None,
         "bag_mb_per_minute": round(size / 1e6 / minutes, 3), "bag_mb": round(size / 1e6, 2),
+        "drain_wait_s": fig_drain,
     }
     print(rec_log.strip().splitlines()[-3] if rec_log.strip() else "")
     print(f"lost {fig['lost_messages']} (recorder says {fig['recorder_reported_lost']}); recorder CPU "

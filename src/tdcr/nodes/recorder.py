@@ -39,11 +39,12 @@ _ROS_TYPES = {bagio.JOINT_STATE: JointState, bagio.POSE_ARRAY: PoseArray, bagio.
               bagio.DIAGNOSTIC_ARRAY: DiagnosticArray, bagio.MARKER_ARRAY: MarkerArray}
 
 
-# The recorder's readers keep far more than the publishers' 1000: DDS threads receive and acknowledge
-# samples on their own, so a recorder starved of CPU for a while (2 shared cores) still finds them all
-# in its reader history instead of losing the oldest (~80 s at 240 Hz; a few MB per topic).
-RECORDER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20000, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
+
+
+def reader_qos(depth: int) -> QoSProfile:
+    """The recorder's sensor readers: reliable, volatile, `depth` samples of history (parameter queue_depth)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
 
 
 def default_name() -> str:
@@ -60,6 +61,10 @@ class RecorderNode(Node):
         max_skew = float(declare(self, "max_skew", 0.005))          # s, see tdcr.acquisition.sync
         flush_period = float(declare(self, "flush_period", 0.5))    # s, bounds the loss on SIGKILL
         self.write_qa = bool(declare(self, "qa", True))
+        # Deep reader history: DDS threads receive and acknowledge samples on their own, so a recorder
+        # starved of CPU for a while (2 shared cores) finds them in its history instead of losing the
+        # oldest; 20000 is ~80 s of 240 Hz tensions, a few MB per topic.
+        RECORDER_QOS = reader_qos(int(declare(self, "queue_depth", 20000)))
         t = self.robot.topics
         self._names = list(self.robot.tendon_names)
         sensor = dict(reliable=True, depth=SENSOR_QOS.depth)
@@ -190,6 +195,18 @@ class RecorderNode(Node):
                 print(f"recorder: QA failed: {err}", file=sys.stderr, flush=True)
 
 
+def drain(executor: Executor, *, limit: float = 3.0) -> None:
+    """Handle what is already queued (at most `limit` s), so a clean stop records what had arrived."""
+    import time
+
+    end = time.monotonic() + limit
+    idle = 0
+    while time.monotonic() < end and idle < 3:
+        t0 = time.monotonic()
+        executor.spin_once(timeout_sec=0.02)
+        idle = idle + 1 if time.monotonic() - t0 >= 0.018 else 0   # a timeout: nothing was ready
+
+
 def spin_guarded(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
                  finish: Callable[[Executor, Sequence[Node]], None] | None = None,
                  until: Callable[[], bool] | None = None,
@@ -214,6 +231,7 @@ def spin_guarded(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | N
             executor.spin_once(timeout_sec=0.1)
         if finish is not None:
             finish(executor, nodes)
+        drain(executor)
     finally:
         for n in nodes:
             close = getattr(n, "close", None)
