@@ -109,7 +109,9 @@ def test_c_trial_on_the_emulated_rig_recorded_summarised_extracted(node_process,
     # mocap noise: 0.2 mm per axis, ~0.35 mm in 3-D. While the robot moves, the emulated twin (stepping at
     # 120 Hz in real time, late on a loaded machine) shows tensions up to a few frames old; in the holds
     # (quasi-static, the paper's samples) only the noise is left.
-    still = np.r_[0.0, np.linalg.norm(np.diff(ds.tensions, axis=0), axis=1)] < 0.003
+    events = [json.loads(m.data) for _, m in msgs[robot.topics.trial_event]]
+    holds = [(e["stamp"] + 0.25, nxt["stamp"]) for e, nxt in zip(events, events[1:]) if e["phase"] == "hold"]
+    still = np.array([any(a <= t < b for a, b in holds) for t in ds.time])     # settled part of each hold
     print(f"tip error vs twin: mean {err.mean():.3f} mm, p95 {np.percentile(err, 95):.3f} mm, holds "
           f"{err[still].mean():.3f} mm ({still.sum()} samples); distal tip moved {bend:.1f} mm")
     assert bend > 5.0                                 # the trial bent the robot
