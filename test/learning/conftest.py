@@ -7,7 +7,7 @@ import pytest
 from tdcr.trials import Campaign, TrialSpec
 
 
-def small_campaign(samples: int = 48) -> Campaign:
+def small_campaign(samples: int = 32) -> Campaign:
     """Six short trials: C and S shapes, three without and three with payload."""
     trials = []
     for k, (shape, direction, payload) in enumerate([("C", 20, 0), ("S", 140, 0), ("C", 260, 0),

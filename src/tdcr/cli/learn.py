@@ -45,6 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", "-o", default=None, help="report folder (default models/report)")
     r.add_argument("--ship", default=None, help="copy the random-split artefacts + model cards here (e.g. models)")
     r.add_argument("--epochs", type=int, default=200)
+    r.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate of every network (paper: 1e-4)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--splits", default="random,trials")
     r.add_argument("--runs", default=None, help="comma list of runs (default: all, see tdcr.learning.protocol.RUNS)")
@@ -181,7 +182,7 @@ def _report(args: argparse.Namespace) -> int:
         raise ModelError(f"unknown runs {bad}; known: {', '.join(RUNS)}")
     cfg = ProtocolConfig(splits=tuple(args.splits.split(",")), runs=runs, prbm=not args.no_prbm,
                          prbm_maxiter=args.prbm_maxiter, seed=args.seed,
-                         train=TrainConfig(epochs=args.epochs, seed=args.seed, threads=args.threads),
+                         train=TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads),
                          artefact_dir=out / "artefacts", workers=args.workers)
     info = _dataset_info(args.data, ds)
     results = run_protocol(ds, robot, cfg, progress=not args.quiet, dataset_info=info)
