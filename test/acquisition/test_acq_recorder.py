@@ -112,6 +112,9 @@ def test_recorder_sigkill_then_recover_loses_at_most_a_second(ros_context, execu
     summary = json.loads(res.stdout.strip().splitlines()[-1])
     assert summary["had_footer"] is False
     assert (bag / "killed.mcap.damaged").exists() and (bag / "metadata.yaml").exists()
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert "tdcr.recorder" in meta["custom_data"] and "tdcr.recovered" in meta["custom_data"]
+    assert not (bag / "recorder_state.json").exists()
     msgs = mcap_messages(bag)
     last = max(ns(m.header.stamp) for _, m in msgs[robot.topics.tension]) * 1e-9
     assert killed_at - last <= 1.0, (killed_at, last)

@@ -137,6 +137,7 @@ def recover(path: str | Path, *, force: bool = False) -> RecoverReport:
         report.damaged_copy = damaged
         os.replace(mcap_path(new_bag), mcap_path(path))
         os.replace(new_bag / "metadata.yaml", path / "metadata.yaml")
+        state_file.unlink(missing_ok=True)      # its content is in metadata.yaml custom_data now
     except OSError as err:
         raise BagError(f"recovering {path} failed: {err.strerror or err}; the original file is untouched "
                        f"unless it was renamed to .damaged") from err
