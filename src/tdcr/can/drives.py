@@ -34,6 +34,7 @@ from tdcr.interfaces import DriveMode, DriveState, Health
 
 log = logging.getLogger(__name__)
 
+SDO_TIMEOUT = 1.0              # s per SDO response (bring-up and mode switches only)
 DEFAULT_CONTROL_RATE = 125.0   # Hz: an 8 ms CAN cycle, above the 120 Hz mocap rate (>= 120 Hz state)
 
 
@@ -80,6 +81,10 @@ class DriveGroup:
         self.network.listeners = [self.guard]      # canopen's listener replaced by the validating gate
         eds = eds or c.eds_path()
         self.nodes = [self.network.add_node(canopen.RemoteNode(l.node_id, eds)) for l in self.links]
+        for node in self.nodes:
+            # canopen's 0.3 s / 1 retry is tight for a host that shares its CPU; a drive answers in ms
+            node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT
+            node.sdo.MAX_RETRIES = 2
         od = self.nodes[0].object_dictionary
         self._rpdo = layout(od, [(i, 0) for i in c.RPDO1_MAP])
         self._tpdo1 = layout(od, [(i, 0) for i in c.TPDO1_MAP])

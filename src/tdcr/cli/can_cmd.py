@@ -126,6 +126,8 @@ def _status(args) -> int:
             net = canopen.Network(s.bus)
             net.connect()
             nodes = [net.add_node(d.node_id, c.eds_path()) for d in s.robot.actuators.drives]
+            for node in nodes:
+                node.sdo.RESPONSE_TIMEOUT = 1.0
         for d, node in zip(s.robot.actuators.drives, nodes):
             row = {"tendon": d.tendon, "node_id": d.node_id}
             try:
@@ -135,8 +137,8 @@ def _status(args) -> int:
                            position_inc=node.sdo[c.POSITION_ACTUAL].raw,
                            error_code=f"0x{node.sdo[c.ERROR_CODE].raw:04X}",
                            heartbeat_ms=node.sdo[c.HEARTBEAT_TIME].raw)
-            except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as err:
-                row["error"] = f"no SDO answer: {err}"
+            except Exception as err:  # noqa: BLE001 - report every drive, whatever one of them answers
+                row["error"] = f"no valid SDO answer: {type(err).__name__}: {err}"
             rows.append(row)
             print("  ".join(f"{k}={v}" for k, v in row.items()))
     finally:
