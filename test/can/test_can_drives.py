@@ -203,3 +203,31 @@ def test_lost_tension_feedback_halts(robot):
         feeding.clear()
         group.close()
         rig.stop()
+
+
+def test_optional_homing_on_current_position(robot):
+    chan = f"test_can_{uuid.uuid4().hex[:8]}"
+    rig = EmulatedRig(robot, channel=chan, twin=False, noise=False, mocap=False).start()
+    rig.drives[0].x = rig.drives[0].x_slack = 0.001   # the spool is not where the counter started
+    group = DriveGroup(robot, can.Bus(interface="virtual", channel=chan),
+                       DriverSettings(tension_timeout=0, homing_method=37))
+    try:
+        group.start()                            # CiA 402 homing mode, method 37, then disabled
+        assert all(l.state == "SWITCH ON DISABLED" for l in group.links)
+        assert rig.drives[0].position_inc == 0 and abs(group.displacements()[0]) < 1e-6
+        group.enable()
+        assert group.enabled
+    finally:
+        group.close()
+        rig.stop()
+    # a method the drive cannot do fails the bring-up with a message saying how to skip homing
+    chan = f"test_can_{uuid.uuid4().hex[:8]}"
+    rig = EmulatedRig(robot, channel=chan, twin=False, noise=False, mocap=False).start()
+    group = DriveGroup(robot, can.Bus(interface="virtual", channel=chan),
+                       DriverSettings(tension_timeout=0, homing_method=1))
+    try:
+        with pytest.raises(CanError, match="homing_method 0"):
+            group.start()
+    finally:
+        group.close()
+        rig.stop()
