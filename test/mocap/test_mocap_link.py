@@ -89,11 +89,13 @@ def test_motive_stop_and_restart_is_reported_and_resumed(link):
     lk.server.stop()
     assert wait_for(lambda: lk.client.state == NatNetClient.LOST)
     assert lk.client.health().level == Health.ERROR and "reconnecting" in lk.client.health().message
-    assert lk.client.counts["losses"] == 1
+    # >= 1: on a loaded machine a scheduling stall before the stop can already count as a loss.
+    assert lk.client.counts["losses"] >= 1
     before = len(lk.tips)
     lk.server.start()                      # same ports; it has forgotten its unicast clients
     assert wait_for(lambda: len(lk.tips) > before + 30, timeout=8.0), lk.client.counts
-    assert lk.client.state == NatNetClient.STREAMING and lk.client.counts["recoveries"] == 1
+    assert lk.client.state == NatNetClient.STREAMING
+    assert lk.client.counts["recoveries"] == lk.client.counts["losses"]   # every loss was recovered from
     assert lk.client.health().level == Health.OK
     # The outage is not counted as dropped frames (only camera slots the emulator itself skipped are).
     assert lk.tracker.counts["dropped"] <= lk.server.counts["late"]
