@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 import uuid
 
@@ -11,8 +12,6 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-
-import threading
 
 from tdcr.nodes.common import DIAGNOSTICS_QOS, SENSOR_QOS, joint_state
 
@@ -229,7 +228,6 @@ def test_ten_thousand_malformed_frames_are_counted_and_ignored(stack, robot):
     assert until(lambda: reader.samples - samples0 > 200 and len(s.got["state"]) - states0 > 100, 10.0)
     assert reader.lost == 0
     assert np.all(np.abs(s.got["tension"][-1].effort) < 0.1)
-    st, values = diag_values(s.got, "load cells")
     assert until(lambda: int(diag_values(s.got, "load cells")[1].get("dropped_bad_status", 0))
                       >= want_r["bad_status"], 5.0)
 

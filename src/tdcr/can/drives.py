@@ -26,7 +26,7 @@ from tdcr.can import cia402 as c
 from tdcr.can.commands import CommandLimits, CommandRejected, MotorCommand
 from tdcr.can.frames import FrameGuard
 from tdcr.can.link import OE, QSA, SOD, DriveLink
-from tdcr.can.pdo import PdoLayout, layout
+from tdcr.can.pdo import layout
 from tdcr.can.safety import OPERATOR, SafetyLimits, SafetySupervisor, Trip
 from tdcr.description import RobotDescription
 from tdcr.errors import CanError
@@ -274,10 +274,10 @@ class DriveGroup:
                 link.mode = c.MODE_HOMING
                 link.want_state = OE
                 link.fault_reset = True
-            if not self._wait(lambda: link.state == OE and link.mode_display == c.MODE_HOMING, self.settings.state_timeout):
+            if not self._wait(lambda l=link: l.state == OE and l.mode_display == c.MODE_HOMING, self.settings.state_timeout):
                 raise CanError(f"drive {link.tendon}: could not enable for homing ({link.state})")
             link.homing_start = True
-            done = self._wait(lambda: bool(link.statusword & (c.SW_SETPOINT_ACK | c.SW_HOMING_ERROR)), 10.0)
+            done = self._wait(lambda l=link: bool(l.statusword & (c.SW_SETPOINT_ACK | c.SW_HOMING_ERROR)), 10.0)
             link.homing_start = False
             if not done or link.statusword & c.SW_HOMING_ERROR:
                 raise CanError(f"drive {link.tendon}: homing method {self.settings.homing_method} failed "
@@ -297,7 +297,7 @@ class DriveGroup:
             next_t += self.period
             try:
                 self._cycle()
-            except Exception as err:  # noqa: BLE001 - the cycle must survive and report
+            except Exception as err:
                 log.exception("motor cycle failed")
                 self.supervisor.trip("cycle-error", f"motor cycle failed: {type(err).__name__}: {err}")
             delay = next_t - time.monotonic()
@@ -608,7 +608,7 @@ class DriveGroup:
                 pass
             try:
                 self.network.disconnect()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("closing the CAN network")
         self.started = False
 

@@ -101,8 +101,7 @@ class FrameGuard(can.Listener):
             self._drop(HANDLER_ERROR, msg, f"{type(err).__name__}: {err}")
             return
         self.passed += 1
-        if msg.timestamp > self.bus_time:
-            self.bus_time = msg.timestamp
+        self.bus_time = max(self.bus_time, msg.timestamp)
 
     def stats(self) -> dict[str, int]:
         return {"passed": self.passed, "foreign": self.foreign, "error_frames": self.error_frames,

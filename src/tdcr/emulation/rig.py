@@ -63,7 +63,7 @@ class _Loop:
             c0 = time.thread_time()
             try:
                 self._body(now, dt)
-            except Exception:  # noqa: BLE001 - an emulator loop must keep running
+            except Exception:
                 log.exception("emulated rig loop %s", self.name)
             self.cpu += time.thread_time() - c0
             self.runs += 1
@@ -207,7 +207,7 @@ class EmulatedRig:
         if self.network.bus is not None:
             try:
                 self.network.disconnect()
-            except Exception:  # noqa: BLE001
+            except Exception:
                 log.exception("closing the emulated rig's bus")
         self.running = False
 

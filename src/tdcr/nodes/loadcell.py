@@ -53,7 +53,7 @@ class LoadCellNode(Node):
         msg = joint_state(sample.stamp, self.names, effort=sample.tensions, frame_id=self.robot.frames.base)
         try:
             self.pub.publish(msg)
-        except Exception:  # noqa: BLE001 - the context goes away at Ctrl-C before close() stops the notifier
+        except Exception:
             if rclpy.ok(context=self.context):
                 raise
 

@@ -8,14 +8,13 @@ services /tdcr/motor/{enable,disable,halt,recover,set_zero} (std_srvs/Trigger); 
 
 from __future__ import annotations
 
+import numpy as np
 import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
-
-import numpy as np
 
 from tdcr.can.bus import open_bus
 from tdcr.can.commands import CommandRejected, parse_command
@@ -90,7 +89,7 @@ class MotorDriverNode(Node):
                           frame_id=self.robot.frames.base)
         try:
             self.state_pub.publish(msg)
-        except Exception:  # noqa: BLE001 - the context goes away at Ctrl-C before close() stops the cycle
+        except Exception:
             if rclpy.ok(context=self.context):
                 raise
 
