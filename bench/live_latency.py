@@ -111,17 +111,22 @@ def stats(sent: list[tuple[int, float]], sink: Sink) -> dict:
 
 
 def trend(sent: list[tuple[int, float]], sink: Sink) -> dict:
-    """Per-second median latency over the phase and its linear trend [ms per s]: > 0 means backlog grows."""
-    t0 = sent[0][0] / 1e9
+    """Is the backlog growing? Median latency of the phase's first and last quarter (by send time) and
+    the linear trend of the per-second medians [ms per s]; growing = last quarter > first + 10 ms."""
+    lat = [(s / 1e9, (sink.arrival[s] - s / 1e9) * 1e3) for s, _ in sent if s in sink.arrival]
+    if len(lat) < 8:
+        return {"backlog_growing": None}
+    t0, t1 = sent[0][0] / 1e9, sent[-1][0] / 1e9
+    q = (t1 - t0) / 4
+    first = float(np.median([v for t, v in lat if t < t0 + q] or [np.nan]))
+    last = float(np.median([v for t, v in lat if t >= t1 - q] or [np.nan]))
     by_sec: dict[int, list[float]] = {}
-    for s, _ in sent:
-        if s in sink.arrival:
-            by_sec.setdefault(int(s / 1e9 - t0), []).append((sink.arrival[s] - s / 1e9) * 1e3)
+    for t, v in lat:
+        by_sec.setdefault(int(t - t0), []).append(v)
     secs = sorted(by_sec)
-    med = [float(np.median(by_sec[k])) for k in secs]
-    slope = float(np.polyfit(secs, med, 1)[0]) if len(secs) >= 3 else float("nan")
-    return {"median_ms_first_s": round(med[0], 3) if med else None, "median_ms_last_s": round(med[-1], 3) if med else None,
-            "trend_ms_per_s": round(slope, 4)}
+    slope = float(np.polyfit(secs, [np.median(by_sec[k]) for k in secs], 1)[0]) if len(secs) >= 3 else float("nan")
+    return {"median_ms_first_quarter": round(first, 3), "median_ms_last_quarter": round(last, 3),
+            "trend_ms_per_s": round(slope, 4), "backlog_growing": bool(last > first + 10.0)}
 
 
 def publish_phase(pub, template: bytearray, rate: float, seconds: float, stop: threading.Event) -> list:
@@ -225,8 +230,6 @@ def main() -> int:
             if name == "hz1000":
                 entry["estimator"].update(trend(sent, est_sink))
                 entry["relay"].update(trend(sent, relay_sink))
-                e = entry["estimator"]
-                entry["backlog_growing"] = bool(e.get("drops", 0) > 0.001 * len(sent) or e.get("trend_ms_per_s", 0) > 1.0)
             result[name] = entry
             print(f"[live_latency] {name}: sent {len(sent)}")
             for who in ("estimator", "relay"):
@@ -234,7 +237,8 @@ def main() -> int:
                 print(f"    {who:9s} received {s.get('received', 0):6d} drops {s.get('drops', 0):5d}  "
                       f"p50 {s.get('p50_ms', float('nan')):7.2f} ms  p99 {s.get('p99_ms', float('nan')):7.2f} ms  "
                       f"max {s.get('max_ms', float('nan')):8.2f} ms"
-                      + (f"  trend {s['trend_ms_per_s']:+.3f} ms/s" if "trend_ms_per_s" in s else ""))
+                      + (f"  quarter medians {s['median_ms_first_quarter']:.1f} -> {s['median_ms_last_quarter']:.1f} ms"
+                         f" (growing: {s['backlog_growing']})" if "median_ms_last_quarter" in s else ""))
     finally:
         for p in procs.values():
             if p.poll() is None:
