@@ -15,6 +15,7 @@ NODES = {  # tdcr node NAME -> module (also the ros2 run executables of package.
     "trial_runner": "tdcr.nodes.trial_runner",
     "estimator": "tdcr.nodes.estimator",
     "monitor": "tdcr.nodes.monitor",
+    "replay": "tdcr.nodes.replay",
 }
 
 
