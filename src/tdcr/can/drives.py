@@ -34,6 +34,7 @@ from tdcr.interfaces import DriveMode, DriveState, Health
 
 log = logging.getLogger(__name__)
 
+NMT_SETTLE = 0.3               # s after an NMT start in which an older heartbeat state is ignored
 SDO_TIMEOUT = 1.0              # s per SDO response (bring-up and mode switches only)
 DEFAULT_CONTROL_RATE = 125.0   # Hz: an 8 ms CAN cycle, above the 120 Hz mocap rate (>= 120 Hz state)
 
@@ -127,8 +128,11 @@ class DriveGroup:
         self.guard.expect(c.cob_tpdo(2, nid), "tpdo", nid, self._tpdo2.length)
 
         def heartbeat(state: int, link=link, node=node) -> None:
-            link.t_heartbeat = time.monotonic()
+            now = time.monotonic()
+            link.t_heartbeat = now
             link.hb_stamp = node.nmt.timestamp or 0.0
+            if state != 5 and state != 0 and now - link.t_nmt_start < NMT_SETTLE:
+                return          # sent before the drive acted on our NMT start: not news
             link.nmt_code = state
             if state == 0:
                 link.booted.set()
@@ -257,6 +261,7 @@ class DriveGroup:
             link.target_pm = 0
             link.mode = c.MODE_PROFILE_POSITION
             link.want_state = SOD
+        link.t_nmt_start = time.monotonic()
         node.nmt.send_command(0x01)                     # NMT start -> OPERATIONAL
         link.nmt_code = 5                               # as commanded; the next heartbeat confirms it
 

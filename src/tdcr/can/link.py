@@ -37,6 +37,7 @@ class DriveLink:
         self.hb_stamp = 0.0            # receive timestamp (bus clock) of the last heartbeat
         self.sync_misses = 0           # consecutive SYNCs this drive did not answer
         self.nmt_code: int | None = None
+        self.t_nmt_start = 0.0         # monotonic time the host sent NMT start
         self.booted = threading.Event()
         self.emcy_count = 0
         self.last_emcy = ""
