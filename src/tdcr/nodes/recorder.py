@@ -64,17 +64,17 @@ class RecorderNode(Node):
         # Deep reader history: DDS threads receive and acknowledge samples on their own, so a recorder
         # starved of CPU for a while (2 shared cores) finds them in its history instead of losing the
         # oldest; 20000 is ~80 s of 240 Hz tensions, a few MB per topic.
-        RECORDER_QOS = reader_qos(int(declare(self, "queue_depth", 20000)))
+        reader = reader_qos(int(declare(self, "queue_depth", 20000)))
         t = self.robot.topics
         self._names = list(self.robot.tendon_names)
         sensor = dict(reliable=True, depth=SENSOR_QOS.depth)
         specs = [  # (spec, ROS QoS of the subscription)
-            (TopicSpec(t.tension, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
-            (TopicSpec(t.motor_state, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
-            (TopicSpec(t.motor_command, bagio.JOINT_STATE, **sensor), RECORDER_QOS),
-            (TopicSpec(t.mocap_tips, bagio.POSE_ARRAY, **sensor), RECORDER_QOS),
+            (TopicSpec(t.tension, bagio.JOINT_STATE, **sensor), reader),
+            (TopicSpec(t.motor_state, bagio.JOINT_STATE, **sensor), reader),
+            (TopicSpec(t.motor_command, bagio.JOINT_STATE, **sensor), reader),
+            (TopicSpec(t.mocap_tips, bagio.POSE_ARRAY, **sensor), reader),
             (TopicSpec(t.sync_tension, bagio.JOINT_STATE, **sensor), None),   # we make it
-            (TopicSpec(t.estimate_tips, bagio.POSE_ARRAY, **sensor), RECORDER_QOS),
+            (TopicSpec(t.estimate_tips, bagio.POSE_ARRAY, **sensor), reader),
             (TopicSpec(t.estimate_markers, bagio.MARKER_ARRAY, reliable=True, depth=10), SENSOR_QOS),
             (TopicSpec(t.trial_event, bagio.STRING, transient_local=True, depth=EVENT_QOS.depth), EVENT_QOS),
             (TopicSpec(t.diagnostics, bagio.DIAGNOSTIC_ARRAY, depth=DIAGNOSTICS_QOS.depth), DIAGNOSTICS_QOS),
