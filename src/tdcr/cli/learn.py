@@ -50,7 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--splits", default="random,trials")
     r.add_argument("--runs", default=None, help="comma list of runs (default: all, see tdcr.learning.protocol.RUNS)")
     r.add_argument("--no-prbm", action="store_true")
-    r.add_argument("--prbm-maxiter", type=int, default=40)
+    r.add_argument("--prbm-maxiter", type=int, default=40, help="differential-evolution generations")
+    r.add_argument("--prbm-popsize", type=int, default=12, help="DE population per parameter (x4 individuals)")
+    r.add_argument("--reuse", action="store_true",
+                   help="evaluate artefacts already in OUT/artefacts instead of re-training them")
     r.add_argument("--threads", type=int, default=1)
     r.add_argument("--workers", type=int, default=1, help="run the splits in this many parallel processes")
     r.add_argument("--robot")
@@ -181,7 +184,8 @@ def _report(args: argparse.Namespace) -> int:
         from tdcr.errors import ModelError
         raise ModelError(f"unknown runs {bad}; known: {', '.join(RUNS)}")
     cfg = ProtocolConfig(splits=tuple(args.splits.split(",")), runs=runs, prbm=not args.no_prbm,
-                         prbm_maxiter=args.prbm_maxiter, seed=args.seed,
+                         prbm_maxiter=args.prbm_maxiter, prbm_popsize=args.prbm_popsize,
+                         reuse=args.reuse, seed=args.seed,
                          train=TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads),
                          artefact_dir=out / "artefacts", workers=args.workers)
     info = _dataset_info(args.data, ds)

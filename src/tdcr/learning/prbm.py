@@ -30,7 +30,7 @@ from tdcr.errors import ModelError
 
 PARAM_NAMES = ("E", "G", "r", "m")
 # Calibration bounds: E, G in Pa (searched in log10), r in m, m in kg per disk. Wide around TPU 95A.
-DEFAULT_BOUNDS = {"E": (1e6, 1e9), "G": (3e5, 3e8), "r": (1.0e-3, 6.0e-3), "m": (0.0, 0.01)}
+DEFAULT_BOUNDS = {"E": (5e6, 3e8), "G": (2e6, 1e8), "r": (2.0e-3, 6.0e-3), "m": (0.0, 0.005)}
 
 
 @dataclass
@@ -192,7 +192,7 @@ def calibrate(robot: RobotDescription, tensions: np.ndarray, tips: np.ndarray, *
     b = {**DEFAULT_BOUNDS, **(bounds or {})}
     lo = np.array([math.log10(b["E"][0]), math.log10(b["G"][0]), b["r"][0], b["m"][0]])
     hi = np.array([math.log10(b["E"][1]), math.log10(b["G"][1]), b["r"][1], b["m"][1]])
-    model = PRBM(robot, iterations=25, tol=1e-8)
+    model = PRBM(robot, iterations=15, tol=1e-7)
     k = len(tensions)
     evals = [0]
     bar = None

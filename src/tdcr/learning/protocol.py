@@ -38,6 +38,8 @@ class ProtocolConfig:
     prbm: bool = True
     prbm_samples: int = 24         # Sec. V: "24 randomly selected data points" without payload
     prbm_maxiter: int = 40
+    prbm_popsize: int = 12         # scipy's popsize: individuals = popsize * 4 parameters
+    reuse: bool = False            # evaluate the artefacts already in artefact_dir instead of re-training
     seed: int = 0
     train: TrainConfig = field(default_factory=TrainConfig)
     artefact_dir: Path | None = None   # where {split}/{run}.pt go (models/ ships the random-split ones)
@@ -64,9 +66,12 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
     for name in cfg.runs:
         kind, mcfg, constraints = RUNS[name]
         tcfg = TrainConfig(**{**cfg.train.__dict__, "constraints": constraints})
+        path = (cfg.artefact_dir or Path("/tmp")) / split_name / f"{name}.pt"
+        if cfg.reuse and path.is_file():
+            out["models"][name], out["predictions"][name] = _reuse(path, ds, split, test, robot, split_name)
+            continue
         res = train_model(ds, split, robot, kind=kind, model_config=mcfg, cfg=tcfg, progress=progress,
                           desc=f"{split_name}: {name}")
-        path = (cfg.artefact_dir or Path("/tmp")) / split_name / f"{name}.pt"
         training = {"split": split.summary(ds), "config": tcfg.to_dict(), "best_epoch": res.best_epoch,
                     "best_val_mse": res.best_val_mse, "seconds": res.seconds, "device": res.device,
                     "epochs_run": len(res.history), "dataset": dataset_info or {},
@@ -79,7 +84,8 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
         one = test.tensions[:1]
         t_pred = time_per_prediction(lambda x: model.predict(x, past=_past_one(x, model.history)), one)
         entry = {"kind": kind, "constraints": constraints, "attention": bool(mcfg.get("attention", False)),
-                 "metrics": metrics, "train_seconds": res.seconds, "best_epoch": res.best_epoch,
+                 "metrics": metrics, "train_seconds": res.seconds, "epochs": len(res.history),
+                 "best_epoch": res.best_epoch,
                  "seconds_per_prediction": t_pred, "parameters": int(res.module.n_parameters()),
                  "artefact": str(path)}
         # The artefact carries its own metrics (model card, `tdcr evaluate` cross-check).
@@ -91,7 +97,7 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
     if cfg.prbm:
         idx = prbm_samples(ds, split, cfg.prbm_samples, cfg.seed)
         model, info = calibrate(robot, ds.tensions[idx], ds.tips[idx], seed=cfg.seed, maxiter=cfg.prbm_maxiter,
-                                progress=progress)
+                                popsize=cfg.prbm_popsize, progress=progress)
         t0 = time.perf_counter()
         pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
         seconds = time.perf_counter() - t0
@@ -103,6 +109,25 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
     out["improvement_pct"] = improvements(out["models"])
     out["payload_g"] = test.payload_g
     return out
+
+
+def _reuse(path: Path, ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescription,
+           split_name: str) -> tuple[dict, np.ndarray]:
+    """Metrics of an artefact trained earlier (same split and seed, checked), without re-training."""
+    from tdcr.errors import ModelError
+
+    model = load_model(path, robot=robot)
+    tr = model.training
+    if tr.get("split", {}).get("name") != split_name or tr["split"].get("test", {}).get("samples") != len(split.test):
+        raise ModelError(f"{path} was trained on another split ({tr.get('split')}); remove it or drop --reuse")
+    pred = model.predict(test.tensions, past=_past(ds, split, model.history, model.history_stride))
+    t_pred = time_per_prediction(lambda x: model.predict(x, past=_past_one(x, model.history)), test.tensions[:1])
+    entry = {"kind": model.kind, "constraints": bool(tr["config"]["constraints"]),
+             "attention": bool(model.config.get("attention", False)), "metrics": summarise(pred, test, robot),
+             "train_seconds": tr["seconds"], "epochs": tr["epochs_run"], "best_epoch": tr["best_epoch"],
+             "seconds_per_prediction": t_pred, "parameters": int(model.module.n_parameters()),
+             "artefact": str(path)}
+    return entry, pred
 
 
 def improvements(models: dict) -> dict:
