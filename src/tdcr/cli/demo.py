@@ -66,7 +66,8 @@ def _table(live: dict, counts: dict):
         e = err[seg]
         table.add_row(seg, *(f"{1000 * e.get(k, float('nan')):.2f}" for k in ("mean", "rms", "max", "last")),
                       f"{100 * e.get('mean', float('nan')) / total:.2f}")
-    table.caption = "messages received: " + ", ".join(f"{k} {v}" for k, v in counts.items())
+    table.caption = (f"trial: {live.get('trial', 'starting')}\nmessages received: "
+                     + ", ".join(f"{k} {v}" for k, v in counts.items()))
     return table
 
 
@@ -78,9 +79,20 @@ def _report(robot, bag: Path, model_path: Path, live: dict, code: int) -> int:
     from tdcr.acquisition.qa import summarise, write_qa
     from tdcr.learning.artifact import load_model
 
+    import shutil
+
     figures = {"bag": str(bag), "trial_exit_code": code}
-    err = live.get("error", {})
-    figures["live_error_mm"] = {seg: round(1000 * v.get("mean", float("nan")), 3) for seg, v in err.items()}
+    log = live.get("trial_log")
+    if log and Path(log).is_file():
+        print(Path(log).read_text().rstrip())            # the trial runner's QA table
+        if bag.is_dir():
+            shutil.move(log, bag / "trial.log")
+    per_trial = live.get("per_trial", {})
+    for trial_id, err in per_trial.items():
+        print(f"[demo] live GAANet error over the end of {trial_id}: "
+              + ", ".join(f"{seg} {1000 * v['mean']:.2f} mm" for seg, v in sorted(err.items())))
+    figures["live_error_mm"] = {tid: {seg: round(1000 * v["mean"], 3) for seg, v in err.items()}
+                                for tid, err in per_trial.items()}
     if not bag.exists():
         print(f"[demo] no bag was written at {bag}")
         print(json.dumps(figures))

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+import tempfile
 import time
 
 
@@ -18,10 +20,11 @@ def watch_campaign(*, robot, env, domain, group, live, campaign, bag_name, robot
     from rich.console import Console
     from rich.live import Live
     from sensor_msgs.msg import JointState
+    from std_msgs.msg import String
 
     from tdcr.errors import TdcrError
     from tdcr.estimation.accuracy import parse_error_fields
-    from tdcr.nodes.common import SENSOR_QOS
+    from tdcr.nodes.common import EVENT_QOS, SENSOR_QOS
 
     console = Console()
     ctx = rclpy.Context()
@@ -37,7 +40,17 @@ def watch_campaign(*, robot, env, domain, group, live, campaign, bag_name, robot
     def on_error(msg) -> None:
         live["error"] = parse_error_fields(msg.name, msg.effort)
 
+    def on_event(msg) -> None:
+        try:
+            ev = json.loads(msg.data)
+        except ValueError:
+            return
+        live["trial"] = f"{ev.get('trial_id', '?')} ({ev.get('shape', '?')}, {ev.get('payload_g', 0):g} g): {ev.get('phase')}"
+        if ev.get("phase") == "end" and "error" in live:      # the rolling error as the trial ends
+            live.setdefault("per_trial", {})[ev.get("trial_id", "?")] = live["error"]
+
     node.create_subscription(JointState, t.estimate_error, on_error, SENSOR_QOS)
+    node.create_subscription(String, t.trial_event, on_event, EVENT_QOS)
     try:
         deadline = time.monotonic() + startup_timeout
         while not all(counts.values()):
@@ -50,9 +63,14 @@ def watch_campaign(*, robot, env, domain, group, live, campaign, bag_name, robot
                 raise TdcrError(f"{dead} exited during start-up (see its output above)")
             executor.spin_once(timeout_sec=0.05)
         console.print(f"[demo] stack up: {', '.join(counts)} flowing; running campaign '{campaign}'")
+        # The trial's own output (its QA table) goes to a log shown afterwards, so it does not tear the
+        # live table; its progress bar is off (the table shows the trial phase instead).
+        trial_log = tempfile.NamedTemporaryFile("w+", prefix="tdcr-demo-trial-", suffix=".log", delete=False)
+        live["trial_log"] = trial_log.name
         trial = subprocess.Popen([sys.executable, "-m", "tdcr", "trial", "run", "--campaign", campaign,
                                   "--record", bag_name, "--all-payloads",
-                                  *(["--robot", str(robot_path)] if robot_path else [])], env=env)
+                                  *(["--robot", str(robot_path)] if robot_path else [])],
+                                 env={**env, "TQDM_DISABLE": "1"}, stdout=trial_log, stderr=subprocess.STDOUT)
         with Live(table(live, counts), console=console, refresh_per_second=4, transient=False) as view:
             last = 0.0
             while trial.poll() is None:
