@@ -221,7 +221,7 @@ class LoadCellReader(can.Listener):
                 self._tare_buf = None
                 self._tare_done.set()
 
-    def tare(self, *, duration: float = 0.25, timeout: float = 2.0) -> np.ndarray:
+    def tare(self, *, duration: float = 0.25, timeout: float = 5.0) -> np.ndarray:
         """Average `duration` s of samples and subtract them from now on; returns the offsets [N]."""
         from tdcr.errors import CanError
 
