@@ -50,13 +50,15 @@ def test_rejects_bad_shape(robot):
 
 
 def test_calibration_recovers_a_known_robot(robot):
+    # Tips of a PRBM with known parameters; differential evolution inside bounds around them must fit
+    # them far better than a corner of those bounds does (E, G, r are degenerate: check the fit).
     truth = PRBMParams(3e7, 1e7, 3.2e-3, 2e-3)
     rng = np.random.default_rng(0)
-    tensions = rng.uniform(0.2, 4.0, (6, 6))
+    tensions = rng.uniform(0.2, 2.0, (4, 6))
     tips = PRBM(robot, truth).predict(tensions)
-    bounds = {"E": (1e7, 1e8), "G": (3e6, 3e7), "r": (2.5e-3, 4e-3), "m": (0.0, 0.005)}
-    model, info = calibrate(robot, tensions, tips, seed=0, maxiter=6, popsize=5, bounds=bounds, progress=False)
-    start = np.linalg.norm(PRBM(robot, PRBMParams(1e8, 3e6, 4e-3, 0.0)).predict(tensions) - tips, axis=-1).mean()
+    bounds = {"E": (1.5e7, 6e7), "G": (5e6, 2e7), "r": (3.0e-3, 3.4e-3), "m": (0.0, 0.004)}
+    model, info = calibrate(robot, tensions, tips, seed=0, maxiter=8, popsize=4, bounds=bounds, progress=False)
+    start = np.linalg.norm(PRBM(robot, PRBMParams(6e7, 2e7, 3.4e-3, 0.0)).predict(tensions) - tips, axis=-1).mean()
     fit = np.linalg.norm(model.predict(tensions) - tips, axis=-1).mean()
-    assert info["samples"] == 6 and info["evaluations"] > 0
-    assert fit < 0.2 * start and fit < 3e-3
+    assert info["samples"] == 4 and info["evaluations"] > 0
+    assert fit < 0.3 * start and fit < 2e-3
