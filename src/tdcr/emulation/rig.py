@@ -110,6 +110,12 @@ class EmulatedRig:
             from tdcr.physics.twin import DigitalTwin
             self.twin = DigitalTwin(robot, payload_kg=payload_kg)
         self._tips = (np.array([0.0, 0.0, robot.segment_lengths[0]]), np.array([0.0, 0.0, robot.total_length]))
+        if self.twin is not None:
+            # Solve once before anything streams: the first solve JIT-compiles the twin's kernels (about
+            # 15 s on a fresh checkout, then cached), and until it returns the mocap would show a straight
+            # robot whatever the tendons do.
+            first = self.twin.update(self.tensions())
+            self._tips = (first.proximal_tip.copy(), first.distal_tip.copy())
         self._solved: np.ndarray | None = None
         self.twin_errors = 0
         self.twin_solves = 0
