@@ -99,6 +99,9 @@ def test_topics_commands_and_tare(stack, robot):
         return abs(e[0] - 1.5) < q and abs(e[5] - 0.7) < q
 
     assert until(measured, 5.0)
+    # the spools move at the profile velocity: wait until they have settled (the tare below must see a
+    # steady tension, or the reading keeps rising after it)
+    assert until(lambda: s.rig.drives[0].v == 0.0 and s.rig.drives[5].v == 0.0, 5.0)
     assert s.got["state"][-1].effort[0] > 0.0                     # motor current [A]
     # a command beyond the travel is rejected as a whole and reported
     s.cmd.publish(joint_state(time.time(), ["p2", "p3"], position=[0.001, robot.actuators.travel_max + 0.01]))
