@@ -84,7 +84,7 @@ def _report(robot, bag: Path, model_path: Path, live: dict, code: int) -> int:
     figures = {"bag": str(bag), "trial_exit_code": code}
     log = live.get("trial_log")
     if log and Path(log).is_file():
-        print(Path(log).read_text().rstrip())            # the trial runner's QA table
+        print("\n" + Path(log).read_text().rstrip())     # the trial runner's QA table
         if bag.is_dir():
             shutil.move(log, bag / "trial.log")
     per_trial = live.get("per_trial", {})

@@ -45,7 +45,10 @@ def watch_campaign(*, robot, env, domain, group, live, campaign, bag_name, robot
             ev = json.loads(msg.data)
         except ValueError:
             return
-        live["trial"] = f"{ev.get('trial_id', '?')} ({ev.get('shape', '?')}, {ev.get('payload_g', 0):g} g): {ev.get('phase')}"
+        if ev.get("trial_id"):
+            live["trial"] = f"{ev['trial_id']} ({ev.get('shape', '?')}, {ev.get('payload_g', 0):g} g): {ev.get('phase')}"
+        else:
+            live["trial"] = str(ev.get("phase"))
         if ev.get("phase") == "end" and "error" in live:      # the rolling error as the trial ends
             live.setdefault("per_trial", {})[ev.get("trial_id", "?")] = live["error"]
 
