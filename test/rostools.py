@@ -18,12 +18,20 @@ from tdcr.launcher import DomainLock
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 _held: dict[int, DomainLock] = {}
+_used: set[int] = set()
 
 
 def acquire_domain() -> int:
-    """A ROS domain id (1..200) no other test process on this machine holds right now."""
-    lock = DomainLock(exclude=set(_held))
+    """A ROS domain id (1..200) no other test process on this machine holds right now.
+
+    Ids are not reused within one test session (until all 200 were used): a process of an earlier
+    test that is still shutting down must never publish into a later test's graph.
+    """
+    if len(_used) >= 190:
+        _used.clear()
+    lock = DomainLock(exclude=set(_held) | _used)
     _held[lock.domain] = lock
+    _used.add(lock.domain)
     return lock.domain
 
 

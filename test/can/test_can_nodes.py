@@ -112,7 +112,8 @@ def test_topics_commands_and_tare(stack, robot):
     # tare: the current tensions become zero
     res = s.call("tare")
     assert res.success, res.message
-    assert until(lambda: abs(s.got["tension"][-1].effort[0]) < 0.02, 5.0)
+    assert until(lambda: abs(s.got["tension"][-1].effort[0]) < 0.02, 5.0), \
+        (list(s.got["tension"][-1].effort), res.message, s.rig.drives[0].tension)
 
 
 def test_over_tension_halts_diagnoses_and_recovers(stack, robot):
