@@ -61,7 +61,7 @@ def _table(live: dict, counts: dict):
     for col in ("segment", "mean [mm]", "rms [mm]", "max [mm]", "last [mm]", "% of length (mean)"):
         table.add_column(col, justify="right")
     err = live.get("error", {})
-    total = live.get("total_length", 0.270)
+    total = live["total_length"]
     for seg in sorted(err):
         e = err[seg]
         table.add_row(seg, *(f"{1000 * e.get(k, float('nan')):.2f}" for k in ("mean", "rms", "max", "last")),
