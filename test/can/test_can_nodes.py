@@ -110,10 +110,15 @@ def test_topics_commands_and_tare(stack, robot):
     assert until(lambda: "travel" in diag_values(s.got, "motor driver")[1].get("last_rejection", ""), 5.0)
     assert s.rig.drives[1].x == pytest.approx(0.0, abs=1e-6)       # p2 did not move either
     # tare: the current tensions become zero
+    n_before = len(s.got["tension"])
     res = s.call("tare")
     assert res.success, res.message
-    assert until(lambda: abs(s.got["tension"][-1].effort[0]) < 0.02, 5.0), \
-        (list(s.got["tension"][-1].effort), res.message, s.rig.drives[0].tension)
+    assert s.loadcell.reader.tare_offset[0] == pytest.approx(s.rig.drives[0].tension, abs=0.01)
+    # Tared samples reach the topic. The probe shares one Python executor with both nodes and may
+    # run seconds behind the 240 Hz stream on a busy host, so look for them in what arrives, not
+    # only in the newest message.
+    assert until(lambda: any(abs(m.effort[0]) < 0.02 for m in s.got["tension"][n_before:]), 15.0), \
+        (list(s.got["tension"][-1].effort), res.message, len(s.got["tension"]) - n_before)
 
 
 def test_over_tension_halts_diagnoses_and_recovers(stack, robot):

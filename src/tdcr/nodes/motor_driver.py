@@ -38,13 +38,14 @@ class MotorDriverNode(Node):
     """Thin: DriveGroup does the CAN work and the safety; this maps topics and services onto it."""
 
     def __init__(self, *, bus=None, auto_enable_default: bool = False, watch_tension_topic: bool = True,
-                 **node_kwargs) -> None:
-        """`watch_tension_topic=False`: the caller feeds `group.on_tension` itself (sim_rig, in-process)."""
+                 settings_defaults: DriverSettings | None = None, **node_kwargs) -> None:
+        """`watch_tension_topic=False`: the caller feeds `group.on_tension` itself (sim_rig, in-process).
+        `settings_defaults`: defaults of the timing parameters (parameters still override them)."""
         super().__init__("tdcr_motor_driver", **node_kwargs)
         self.robot = robot = load_robot(declare(self, "robot", "") or None)
         rig = load_rig(declare(self, "rig", "sim"))
         channel = declare(self, "can_channel", "") or None
-        defaults = DriverSettings()
+        defaults = settings_defaults or DriverSettings()
         settings = DriverSettings(
             control_rate=float(declare(self, "control_rate", defaults.control_rate)),
             pdo_timeout=float(declare(self, "pdo_timeout", defaults.pdo_timeout)),

@@ -15,6 +15,7 @@ import sys
 from rclpy.node import Node
 from std_msgs.msg import String
 
+from tdcr.can.drives import DriverSettings
 from tdcr.description import load_robot
 from tdcr.emulation.rig import EmulatedRig
 from tdcr.nodes.common import EVENT_QOS, DiagnosticsPublisher, declare
@@ -72,7 +73,11 @@ def build() -> list[Node]:
         # In one process the driver watches the tensions straight from the load-cell reader (no
         # executor hop at 240 Hz); on the real rig the separate driver process uses the topic.
         # The drives come up enabled unless the launch says auto_enable:=false.
-        driver = MotorDriverNode(auto_enable_default=True, watch_tension_topic=False)
+        # The emulated drives are threads of this process: a twin solve holding the GIL, or start-up,
+        # can delay their heartbeats and PDOs by several hundred ms on a busy host without any drive
+        # fault, so the watchdogs default to 1 s here (the real rig keeps DriverSettings' defaults).
+        relaxed = DriverSettings(heartbeat_factor=10.0, pdo_timeout=1.0, tension_timeout=1.5)
+        driver = MotorDriverNode(auto_enable_default=True, watch_tension_topic=False, settings_defaults=relaxed)
         loadcell.sample_hooks.append(driver.group.on_tension)
         nodes.append(driver)
     except BaseException:
