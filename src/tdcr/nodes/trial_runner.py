@@ -150,6 +150,13 @@ def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str 
                 end = time.monotonic() + 5.0
                 while runner.event_pub.get_subscription_count() == 0 and time.monotonic() < end:
                     state["executor"].spin_once(timeout_sec=0.05)
+                # ... and be receiving the sensor streams: discovery between a new process and the rig
+                # can take seconds on a busy host, and a trial started before would go unrecorded.
+                counts = state["recorder"].rec.writer.counts
+                topics = (runner.robot.topics.tension, runner.robot.topics.mocap_tips)
+                end = time.monotonic() + 15.0
+                while not all(counts.get(t, 0) for t in topics) and time.monotonic() < end:
+                    state["executor"].spin_once(timeout_sec=0.05)
             runner.start(state["executor"])
         bar.n = runner.seq.progress
         bar.refresh()
