@@ -65,7 +65,8 @@ actuators:
   encoder_increments: 512    # increments per motor turn (128 CPT MR encoder, x4 quadrature)
   torque_constant: 0.0109    # N m / A
   max_current: 1.0           # A
-  travel_min: -0.002         # m of tendon pulled in (negative: released beyond the zero point)
+  travel_min: -0.015         # m of tendon pulled in (negative: released beyond the zero point; the
+                             # antagonists pay out up to ~9.3 mm at the 4.4 N C peaks, docs/twin.md)
   travel_max: 0.030
   tendon_stiffness: 600.0    # N/m, effective series stiffness of tendon + structure (emulator)
   heartbeat_period: 0.1      # s, producer heartbeat the drives are configured to send

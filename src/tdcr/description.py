@@ -175,12 +175,18 @@ class TendonRoute(_Calibratable):
 
 
 class Tendons(_Calibratable):
-    OMIT_WHEN_DEFAULT: ClassVar[dict[str, Any]] = {"static_friction_coefficient": None}
+    OMIT_WHEN_DEFAULT: ClassVar[dict[str, Any]] = {"static_friction_coefficient": None,
+                                                   "actuation_wrap_deg": 0.0}
     pitch_radius: Positive
     friction_coefficient: NonNegative = 0.0      # kinetic capstan coefficient per disk hole
     # Static coefficient (stick-slip: a sticking tendon piece breaks loose at exp(mu_s theta) and
     # slips to the kinetic bound exp(mu theta)); None: equal to friction_coefficient (no stick-slip).
     static_friction_coefficient: NonNegative | None = None
+    # Total angle [deg] each tendon turns over the guides of its actuation module between the load cell
+    # and the base disk (pulleys, guide tubes, the base-plate hole). The same capstan law (and
+    # coefficients) acts there, on a wrap that does not change with the robot's shape; the load cell
+    # does not see it. 0: the tendon runs straight from the load cell into the base disk.
+    actuation_wrap_deg: Annotated[float, Field(ge=0.0, le=360.0)] = 0.0
     routing: list[TendonRoute] = Field(min_length=1)
 
     @model_validator(mode="after")
@@ -195,6 +201,11 @@ class Tendons(_Calibratable):
     def static_friction(self) -> float:
         mu_s = self.static_friction_coefficient
         return self.friction_coefficient if mu_s is None else mu_s
+
+    @property
+    def actuation_wrap(self) -> float:
+        """rad, the fixed wrap between the load cell and the base disk."""
+        return math.radians(self.actuation_wrap_deg)
 
     def radius_of(self, route: TendonRoute) -> float:
         """Pitch radius [m] of one tendon's holes (its own, else the common one)."""

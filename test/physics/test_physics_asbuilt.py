@@ -162,10 +162,8 @@ def test_sim_dataset_runs_the_rig_profile_and_ideal_on_request(tmp_path, capsys)
 def test_tendon_elasticity_and_path_feedback_reach_the_drives(robot):
     from types import SimpleNamespace
 
-    base = build_emulated_robot(robot)
-    assert not base.profile.tendon_path_feedback          # off in the shipped profile (docs/twin.md)
-    real = AsBuiltRig.from_dict(robot, {**base.as_dict(), "profile": {**base.as_dict()["profile"],
-                                                                     "tendon_path_feedback": True}})
+    real = build_emulated_robot(robot)
+    assert real.profile.tendon_path_feedback              # on in the shipped profile (docs/twin.md)
     drives = [SimpleNamespace(stiffness=robot.actuators.tendon_stiffness, x_slack=0.0) for _ in range(6)]
     real.configure_drives(drives)
     assert [d.stiffness for d in drives] == pytest.approx(real.tendon_stiffness.tolist())
@@ -182,3 +180,17 @@ def test_tendon_elasticity_and_path_feedback_reach_the_drives(robot):
     ideal.configure_drives(plain)
     ideal.feed_path(plain, ideal.make_twin().update(np.array([3.0, 0.3, 0.3, 0.3, 0.3, 0.3])))
     assert all(d.x_slack == 0.0 and d.stiffness == robot.actuators.tendon_stiffness for d in plain)
+
+
+def test_travel_range_pays_out_what_the_antagonists_need(robot):
+    """With path feedback on, a torque-mode spool pays out the line its tendon's path gains when the
+    robot bends away from it; at the campaign's strongest C peak (4.4 N on p1 and d1) that must stay
+    inside actuators.travel_min, or the emulated drive faults on its software limit (CiA 402 0x607D)."""
+    rig = build_emulated_robot(robot)
+    twin = rig.make_twin()
+    state = None
+    for level in np.linspace(0.3, 4.4, 12):
+        state = twin.update(np.array([level, 0.3, 0.3, level, 0.3, 0.3]))
+    lengthening = -state.tendon_shortening.min()
+    assert lengthening > 2e-3                                  # the effect is real ...
+    assert lengthening < -robot.actuators.travel_min           # ... and the range covers it

@@ -159,3 +159,66 @@ def test_twin_contract_shapes_and_threads(robot):
     assert s.backbone.ndim == 2 and s.backbone.shape[1] == 3
     np.testing.assert_allclose(s.backbone[-1], s.distal_tip)
     assert s.residual <= 1e-9
+
+
+def _with_actuation_wrap(robot, wrap_deg, mu=0.15, mu_s=None):
+    data = robot.model_dump(exclude={"source"})
+    data["tendons"] = {**data["tendons"], "friction_coefficient": mu, "static_friction_coefficient": mu_s,
+                       "actuation_wrap_deg": wrap_deg}
+    return parse_robot(data)
+
+
+def test_actuation_path_friction_follows_the_capstan_law(robot):
+    """Between the load cell and the base disk: Euler-Eytelwein over the fixed guide wrap, with the load
+    cell before the friction (pull: T_in = T_cell e^-mu theta; release: T_in = T_cell e^+mu theta)."""
+    mu, wrap_deg = 0.15, 45.0
+    rob = _with_actuation_wrap(robot, wrap_deg, mu=mu)
+    theta = np.radians(wrap_deg)
+    twin = DigitalTwin(rob, friction=True)
+    pulled = 0
+    rest = np.full(rob.n_tendons, 0.3)
+    twin.update(rest)
+    for level in np.linspace(0.3, 3.0, 30):                # a slow pull of p1
+        row = rest.copy()
+        row[pulled] = level
+        twin.update(row)
+    entering = twin.actuation.tau[pulled]
+    assert entering == pytest.approx(3.0 * np.exp(-mu * theta), rel=1e-9)
+    for level in np.linspace(3.0, 1.0, 30):                # and a release
+        row = rest.copy()
+        row[pulled] = level
+        twin.update(row)
+    assert twin.actuation.tau[pulled] == pytest.approx(1.0 * np.exp(mu * theta), rel=1e-9)
+    # The knot sees the actuation friction on top of the holes': on release it keeps more than it would
+    # with a straight entry.
+    straight = DigitalTwin(_with_actuation_wrap(robot, 0.0, mu=mu), friction=True)
+    straight.update(rest)
+    for level in np.r_[np.linspace(0.3, 3.0, 30), np.linspace(3.0, 1.0, 30)]:
+        row = rest.copy()
+        row[pulled] = level
+        straight.update(row)
+    assert twin.state.knot_tensions[pulled] > straight.state.knot_tensions[pulled] * np.exp(mu * theta) * 0.999
+
+
+def test_actuation_path_sticks_inside_the_static_band(robot):
+    """With mu_s > mu, a small reversal inside exp(+-mu_s theta) leaves the entering tension where it was."""
+    rob = _with_actuation_wrap(robot, 45.0, mu=0.15, mu_s=0.20)
+    twin = DigitalTwin(rob, friction=True)
+    row = np.full(rob.n_tendons, 0.3)
+    twin.update(row)
+    row[0] = 2.0
+    twin.update(row)
+    held = twin.actuation.tau[0]
+    row[0] = 1.9                         # 5 % down: inside the band exp(-0.2 * pi/4) = 0.855
+    twin.update(row)
+    assert twin.actuation.tau[0] == held
+
+
+def test_actuation_path_friction_widens_the_hysteresis(robot):
+    sched = _trial(robot)
+    pairs = _up_down_pairs(sched)
+    gaps = []
+    for wrap in (0.0, 45.0):
+        tips = _run(DigitalTwin(_with_actuation_wrap(robot, wrap), friction=True), sched)
+        gaps.append(max(np.linalg.norm(tips[i, 3:] - tips[j, 3:]) for i, j in pairs))
+    assert gaps[1] > 1.5 * gaps[0]

@@ -28,6 +28,11 @@ material:
 friction:
   kinetic: 0.15                # capstan coefficient per hole, braided PE line on printed TPU
   static: 0.20                 # breakaway coefficient: stick-slip
+  # The tendon's turn over the actuation module's guides between its load cell and the base disk
+  # (converging from the spool circle to the 8 mm hole circle, then into the base plate): an estimate
+  # from the module geometry (docs/twin.md, "Actuation-path friction"), the same mu as the holes. The
+  # load cells measure the tension before this friction.
+  actuation_wrap_deg: 45.0
 loadcell_drift:
   coefficient_n_per_k: 0.005   # N per K of zero drift (0.05 % of the 10 N full scale per K)
   amplitude_k: 1.5             # K, slow room / motor-heat temperature swing
@@ -36,5 +41,5 @@ tendon_path: chords
 # Live rig: feed the tendons' path-length change back into the drives' springs. OFF: with it the
 # antagonist spools must pay out up to ~7 mm of line at the strongest bends, beyond
 # actuators.travel_min (-2 mm) of config/robot.yaml, and the emulated drives fault (docs/twin.md).
-tendon_path_feedback: false
+tendon_path_feedback: true
 rest_between_trials_s: 10.0    # s the robot rests unloaded between two trials of a generated campaign

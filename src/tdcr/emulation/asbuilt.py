@@ -71,6 +71,8 @@ class MaterialPhysics(_Model):
 class FrictionPhysics(_Model):
     kinetic: NonNegative
     static: NonNegative
+    # deg the tendon turns over the actuation module's guides between load cell and base disk
+    actuation_wrap_deg: Annotated[float, Field(ge=0.0, le=360.0)] = 0.0
 
 
 class LoadCellDrift(_Model):
@@ -267,6 +269,7 @@ def draw_asbuilt(nominal: RobotDescription, profile: TwinProfile, seed: int | No
     if profile.friction is not None:
         data["tendons"]["friction_coefficient"] = profile.friction.kinetic
         data["tendons"]["static_friction_coefficient"] = max(profile.friction.static, profile.friction.kinetic)
+        data["tendons"]["actuation_wrap_deg"] = profile.friction.actuation_wrap_deg
     nominal_physics = sp == Spread() and profile.material is None and profile.friction is None
     # A profile without spread or physics of its own is the description itself (exact answers).
     robot = nominal if nominal_physics else parse_robot(data, source=f"as-built {profile.name} seed {seed}",

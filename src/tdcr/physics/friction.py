@@ -124,3 +124,41 @@ class TendonFriction:
     def commit(self, tau: np.ndarray, state: np.ndarray) -> None:
         self.tau = np.array(tau, dtype=float)
         self.state = np.array(state, dtype=int)
+
+
+class ActuationFriction:
+    """Capstan friction over the actuation module's guides, between the load cell and the base disk.
+
+    The same law as in the holes, on a fixed wrap `theta` (tendons.actuation_wrap_deg: the routing
+    over pulleys and the base-plate hole does not move with the robot): the tension entering the base
+    disk sticks while its ratio to the load cell's stays inside exp(+-mu_s theta), and once it breaks
+    loose it slips to exp(+-mu theta). The load cell measures the tension before this stage, so the
+    robot feels less than is measured while the tendon is pulled and more while it is released.
+    """
+
+    def __init__(self, n_tendons: int, mu: float, mu_static: float, wrap: float) -> None:
+        self.mu = float(mu)
+        self.mu_static = max(float(mu_static), self.mu)
+        self.wrap = float(wrap)
+        self.n_tendons = int(n_tendons)
+        self.tau: np.ndarray | None = None        # (m,) N committed tension entering the base disk
+
+    @property
+    def active(self) -> bool:
+        return self.mu > 0.0 and self.wrap > 0.0
+
+    def reset(self) -> None:
+        self.tau = None
+
+    def propose(self, tensions: np.ndarray) -> np.ndarray:
+        """(m,) N entering the base disk for load-cell tensions (m,); not committed."""
+        t = np.asarray(tensions, dtype=float)
+        if not self.active or self.tau is None:
+            return t.copy()             # no history: relaxed, the routing carries the measured tension
+        hi_s = t * np.exp(self.mu_static * self.wrap)
+        lo_s = t * np.exp(-self.mu_static * self.wrap)
+        return np.where(self.tau > hi_s, t * np.exp(self.mu * self.wrap),
+                        np.where(self.tau < lo_s, t * np.exp(-self.mu * self.wrap), self.tau))
+
+    def commit(self, tau: np.ndarray) -> None:
+        self.tau = np.array(tau, dtype=float)

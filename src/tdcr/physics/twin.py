@@ -10,7 +10,7 @@ import numpy as np
 from tdcr.description import RobotDescription
 from tdcr.errors import PhysicsError
 from tdcr.physics.creep import Creep, step_curvatures
-from tdcr.physics.friction import TendonFriction
+from tdcr.physics.friction import ActuationFriction, TendonFriction
 from tdcr.physics.statics import Shape, StaticModel
 
 
@@ -53,6 +53,7 @@ class DigitalTwin:
         mu = robot.tendons.friction_coefficient if friction else 0.0
         self.mu_static = robot.tendons.static_friction if friction else 0.0
         self.friction = TendonFriction(robot.n_tendons, g.n_sub, mu, g.term_sub)
+        self.actuation = ActuationFriction(robot.n_tendons, mu, self.mu_static, robot.tendons.actuation_wrap)
         self.creep = Creep(robot.material.prony, len(g.hs))
         self.frame_period = 1.0 / robot.mocap.rate
         self._t: float | None = None
@@ -87,6 +88,7 @@ class DigitalTwin:
         """
         with self._lock:
             self.friction.reset()
+            self.actuation.reset()
             self._shape = None
             self.state = None
             self._t = None
@@ -133,14 +135,16 @@ class DigitalTwin:
                 # The previous tensions were held from the last solve until now: creep under them.
                 self.creep.advance(step_curvatures(self._shape.rotations, g.hs), dt)
             uv = self.creep.viscous()
+        t_base = self.actuation.propose(tn)
         try:
-            shape = self.model.solve(tn, payload_kg=self._payload, warm=self._shape, mu=fr.mu, tau_prev=fr.tau,
+            shape = self.model.solve(t_base, payload_kg=self._payload, warm=self._shape, mu=fr.mu, tau_prev=fr.tau,
                                      mu_static=max(self.mu_static, fr.mu), viscous_curvature=uv)
         except PhysicsError:
             self.creep.v = saved         # a failed solve leaves the twin as it was
             raise
         fstate = fr.classify(shape.tau)
         fr.commit(shape.tau, fstate)
+        self.actuation.commit(t_base)
         self._shape = shape
         self._t = now
         rm, tm = self._mount_r, self._mount_t
