@@ -17,7 +17,7 @@ def _dataset(robot, n: int = 36) -> TipDataset:
     rng = np.random.default_rng(0)
     t = rng.uniform(0.3, 4.5, (n, 6))
     model = StaticModel(robot)
-    tips = np.stack([model.solve(row).tips[:2] for row in t])
+    tips = np.stack([model.to_base(model.solve(row).tips[:2]) for row in t])     # tdcr_base, through the mount
     trial = np.array([f"t{k % 6}" for k in range(n)])
     return TipDataset(time=np.arange(n) / 120, tensions=t, tips=tips, trial_id=trial, shape=np.full(n, "P"),
                       payload_g=np.zeros(n), tendon_names=list(robot.tendon_names), meta={"source": "test"})
@@ -28,13 +28,44 @@ def test_calibrate_recovers_a_stiffer_segment_and_an_offset_hole(tmp_path, capsy
     x = start_vector(nominal)
     x[1] += np.log(1.4)                      # distal segment 40 % stiffer than its CAD material
     x[2 + 6 + 3] += 6.0                      # hole of d1 6 deg off
+    x[2 + 12] += 0.003                       # base clamp 3 mm off along x
     truth = apply(nominal, x)
     data = save_dataset(_dataset(truth), tmp_path / "asbuilt.npz")
     out = tmp_path / "robot.calibrated.yaml"
-    rc = main(["calibrate", "--data", str(data), "--out", str(out), "--samples", "36", "--quiet"])
+    rc = main(["calibrate", "--data", str(data), "--out", str(out), "--samples", "36", "--quiet",
+               "--friction-trials", "0"])
     assert rc == 0
     info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert info["start_mean_tip_error_mm"] > 1.0 and info["fitted_mean_tip_error_mm"] < 0.2
     fitted = load_robot(out)                 # a valid description, readable as any robot file
     assert abs(fitted.segment_modulus(1) / truth.segment_modulus(1) - 1) < 0.05
     assert abs(fitted.tendons.routing[3].angle_deg - truth.tendons.routing[3].angle_deg) < 1.0
+    assert abs(fitted.base_mount.translation[0] - truth.base_mount.translation[0]) < 3e-4
+
+
+def test_calibrate_friction_fits_the_loading_history():
+    """Stage 2: a robot with more hole friction and an actuation-path wrap than its description, seen
+    over pull-and-release trials; the fit over whole trials brings the tips close."""
+    from tdcr.learning.calibrate import calibrate_friction, with_friction
+    from tdcr.learning.physics_base import physics_by_trial
+
+    nominal = load_robot()
+    truth = with_friction(nominal, 0.15, 1.0, 45.0)
+    rows, trial = [], []
+    for k, (a, b) in enumerate([(0, 3), (1, 4), (2, 5), (0, 4)]):
+        up = np.full((40, 6), 0.3)
+        up[:, a] = np.linspace(0.3, 3.5, 40)
+        up[:, b] = np.linspace(0.3, 2.0, 40)
+        rows.append(np.concatenate([up, up[::-1]]))
+        trial += [f"t{k}"] * 80
+    t = np.concatenate(rows)
+    trial = np.array(trial)
+    time_s = np.arange(len(t)) / 120
+    tips = physics_by_trial(truth, t, trial, time_s)
+    ds = TipDataset(time=time_s, tensions=t, tips=tips, trial_id=trial, shape=np.full(len(t), "C"),
+                    payload_g=np.zeros(len(t)), tendon_names=list(nominal.tendon_names), meta={})
+    res = calibrate_friction(nominal, ds, trials=4, max_evaluations=40)
+    i = res.info
+    assert i["start_mean_tip_error_mm"] > 2.0
+    assert i["fitted_mean_tip_error_mm"] < 0.25 * i["start_mean_tip_error_mm"]
+    assert res.robot.tendons.actuation_wrap_deg > 10.0          # the path the load cells do not see

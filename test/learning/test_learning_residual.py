@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from tdcr.description import load_robot
+from tdcr.description import load_robot, parse_robot
 from tdcr.estimation.predictor import load_predictor
 from tdcr.learning.artifact import load_model, save_artifact
 from tdcr.learning.data import Normaliser
@@ -13,18 +13,26 @@ from tdcr.learning.gaanet import GAANet, GAANetConfig
 from tdcr.physics.statics import StaticModel
 
 
+def _frictionless(robot):
+    data = robot.model_dump(exclude={"source"})
+    data["tendons"] = {**data["tendons"], "friction_coefficient": 0.0}
+    return parse_robot(data)
+
+
 def test_residual_model_adds_the_physics_offline_and_live(tmp_path):
+    """Without friction the physics is the statics of each sample alone: compare with cold solves."""
     robot = load_robot()
+    flat = _frictionless(robot)
     torch.manual_seed(0)
     cfg = GAANetConfig(dropout=0.0)
     rng = np.random.default_rng(0)
     norm = Normaliser.fit(rng.uniform(0, 4.9, (50, 6)), rng.normal(0, 1e-3, (50, 2, 3)))
     module = GAANet(cfg).eval()
     path = save_artifact(tmp_path / "r.pt", kind="gaanet-residual", config=cfg.to_dict(), module=module,
-                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot)
+                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=flat)
     t = 0.3 + np.outer(np.linspace(0, 1, 8), [3.0, 0.1, 0.1, 2.0, 0.1, 2.0])
-    statics = StaticModel(robot)
-    physics = np.stack([statics.solve(row).tips[:2] for row in t])          # independent cold solves
+    statics = StaticModel(flat)
+    physics = np.stack([statics.to_base(statics.solve(row).tips[:2]) for row in t])   # independent cold solves
     with torch.no_grad():
         net = norm.denormalise_output(module(torch.as_tensor(norm.normalise_input(t))).double().numpy())
     model = load_model(path, robot=robot)
@@ -50,7 +58,25 @@ def test_residual_model_carries_its_calibrated_physics(tmp_path):
                          normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=calibrated)
     t = np.array([[3.5, 0.3, 0.3, 0.3, 0.3, 0.3]])
     got = load_model(path, robot=robot).predict(t)
-    stiff = StaticModel(calibrated).solve(t[0]).tips[:2]
+    stiff = StaticModel(calibrated).solve(t[0]).tips[:2]          # one sample from rest: friction-free
     nominal = StaticModel(robot).solve(t[0]).tips[:2]
     assert np.abs(stiff - nominal).max() > 1e-3               # the calibration matters here
     np.testing.assert_allclose(got[0], stiff, atol=2e-4)      # network output ~ 0 (residual std 1e-6 m)
+
+
+def test_physics_base_carries_the_friction_history():
+    """The description's capstan friction makes the physics remember: the same tensions on the way
+    down leave the robot more bent than on the way up (the knots keep tension on release)."""
+    from tdcr.learning.physics_base import PhysicsBase
+
+    robot = load_robot()
+    assert robot.tendons.friction_coefficient > 0
+    up = 0.3 + np.outer(np.linspace(0, 1, 20), [3.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    path = np.concatenate([up, up[::-1]])
+    tips = PhysicsBase(robot).predict(path)
+    i, j = 10, len(path) - 1 - 10                             # the same tensions, up and down
+    np.testing.assert_allclose(path[i], path[j])
+    bend = lambda k: np.linalg.norm(tips[k, 1, :2])  # noqa: E731
+    assert bend(j) > bend(i) + 1e-4
+    flat = PhysicsBase(_frictionless(robot)).predict(path)
+    np.testing.assert_allclose(flat[i], flat[j], atol=1e-7)    # no friction: no memory

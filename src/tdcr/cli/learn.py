@@ -58,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fit on the training part of this split only (seed --seed), so `tdcr evaluate --model "
                         "physics --split ...` judges it on samples it never saw")
     c.add_argument("--max-evaluations", type=int, default=400, help="residual evaluations (K solves each)")
+    c.add_argument("--friction-trials", type=int, default=8,
+                   help="whole trials the friction stage fits (0: keep the description's friction)")
+    c.add_argument("--friction-evaluations", type=int, default=60, help="residual evaluations of the friction stage")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_calibrate)
 
@@ -227,20 +230,21 @@ def _evaluate_prbm(args: argparse.Namespace, robot, ds) -> int:
         idx = split.test
     info = {"method": "description (uncalibrated)"}
     if args.model == "physics":
-        from tdcr.learning.physics_base import PhysicsBase
+        from tdcr.learning.physics_base import PhysicsBase, physics_by_trial
 
-        base = PhysicsBase(robot)
-        info = {"method": f"Cosserat statics of {robot.source or 'the description'}"}
+        info = {"method": f"Cosserat twin physics (friction history) of {robot.source or 'the description'}"}
 
         class _Physics:     # the PRBM's interface, for the shared evaluation below
+            def __init__(self) -> None:
+                self.live = PhysicsBase(robot)          # one warm instance, for the timing
+
             def predict(self, t, payload_kg=0.0):
-                pay = np.broadcast_to(np.asarray(payload_kg, float), (len(t),))
-                out = []
-                for row, p in zip(np.clip(t, 0, None), pay):
-                    shape = base.model.solve(row, payload_kg=float(p), warm=base._warm)
-                    base._warm = shape
-                    out.append(shape.tips[:2])
-                return np.stack(out)
+                return self.live.predict(t, payload_kg)
+
+            def predict_dataset(self, rows):
+                # whole trials in time order (the friction history sees every sample), then the rows
+                pay = ds.payload_g / 1000.0
+                return physics_by_trial(robot, ds.tensions, ds.trial_id, ds.time, pay)[rows]
 
             def to_dict(self):
                 return {"description": str(robot.source)}
@@ -256,7 +260,10 @@ def _evaluate_prbm(args: argparse.Namespace, robot, ds) -> int:
                                 popsize=5, progress=sys.stderr.isatty())
     test = ds.subset(idx)
     t0 = time.perf_counter()
-    pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
+    if hasattr(model, "predict_dataset"):
+        pred = model.predict_dataset(idx)
+    else:
+        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
     seconds = time.perf_counter() - t0
     metrics = summarise(pred, test, robot)
     t = time_per_prediction(lambda x: model.predict(x), test.tensions[:1], repeats=20, warmup=2)
@@ -284,7 +291,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     import yaml
 
     from tdcr.dataset import load_dataset
-    from tdcr.learning.calibrate import calibrate_statics
+    from tdcr.learning.calibrate import CalibrationResult, calibrate_friction, calibrate_statics
 
     robot = _robot(args)
     ds = load_dataset(args.data)
@@ -292,21 +299,37 @@ def _calibrate(args: argparse.Namespace) -> int:
         from tdcr.learning.data import make_split
         split = make_split(ds, args.split, seed=args.seed)
         ds = ds.subset(split.train)
+    progress = not args.quiet and sys.stderr.isatty()
     res = calibrate_statics(robot, ds, samples=args.samples, seed=args.seed, max_evaluations=args.max_evaluations,
-                            progress=not args.quiet and sys.stderr.isatty())
+                            progress=progress)
+    i = res.info
+    print(f"statics: mean tip error {i['start_mean_tip_error_mm']:.2f} -> {i['fitted_mean_tip_error_mm']:.2f} mm "
+          f"on {i['samples']} samples, {i['evaluations']} evaluations, {i['seconds']:.0f} s", file=sys.stderr)
+    friction = None
+    if args.friction_trials > 0:
+        fr = calibrate_friction(res.robot, ds, trials=args.friction_trials, seed=args.seed,
+                                max_evaluations=args.friction_evaluations, progress=progress)
+        friction = fr.info
+        p = fr.info["parameters"]
+        print(f"friction: mean tip error over {len(fr.info['trials'])} whole trials "
+              f"{fr.info['start_mean_tip_error_mm']:.2f} -> {fr.info['fitted_mean_tip_error_mm']:.2f} mm "
+              f"(mu {p['friction_coefficient']:.3f}, static x{p['static_ratio']:.2f}, actuation wrap "
+              f"{p['actuation_wrap_deg']:.1f} deg), {fr.info['evaluations']} evaluations, {fr.info['seconds']:.0f} s",
+              file=sys.stderr)
+        res = CalibrationResult(fr.robot, {**res.info, "friction": friction})
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    fr_text = (f" Friction over {len(friction['trials'])} trials {friction['start_mean_tip_error_mm']:.2f} -> "
+               f"{friction['fitted_mean_tip_error_mm']:.2f} mm." if friction else " Friction not fitted.")
     header = (f"# Calibrated by `tdcr calibrate --data {args.data}` from {robot.source or 'config/robot.yaml'}: "
-              f"mean tip error on {res.info['samples']} samples {res.info['start_mean_tip_error_mm']:.2f} -> "
-              f"{res.info['fitted_mean_tip_error_mm']:.2f} mm. Friction not fitted.\n")
+              f"statics on {i['samples']} samples {i['start_mean_tip_error_mm']:.2f} -> "
+              f"{i['fitted_mean_tip_error_mm']:.2f} mm.{fr_text}\n")
     data = res.robot.model_dump(mode="json")
     # Files the description names are relative to its folder: keep them pointing at the same files.
     data["loadcells"]["dbc"] = str(robot.resolve(robot.loadcells.dbc))
     out.write_text(header + yaml.safe_dump(data, sort_keys=False))
-    i = res.info
-    print(f"wrote {out}: mean tip error {i['start_mean_tip_error_mm']:.2f} -> {i['fitted_mean_tip_error_mm']:.2f} mm "
-          f"on {i['samples']} samples, {i['evaluations']} evaluations, {i['seconds']:.0f} s", file=sys.stderr)
-    print(json.dumps({"robot": str(out), **{k: v for k, v in i.items() if k != "start"}}))
+    print(f"wrote {out}", file=sys.stderr)
+    print(json.dumps({"robot": str(out), **{k: v for k, v in res.info.items() if k != "start"}}))
     return 0
 
 

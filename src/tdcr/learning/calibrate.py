@@ -1,15 +1,21 @@
-"""`tdcr calibrate`: fit the description's Cosserat statics to a recorded dataset (issue 12).
+"""`tdcr calibrate`: fit the description's Cosserat twin physics to a recorded dataset (issue 12).
 
-Starting from a description (config/robot.yaml), the parameters an as-built robot departs from
-its CAD by are fitted so that the statics (tdcr.physics.StaticModel, the twin's own model) reproduce
-measured tips: the bending modulus of each segment (log-parametrised), each tendon's pitch radius
-and hole angle, and the base mount (translation, tilt about x and y). Friction is NOT fitted here (a
-static fit cannot see it: it needs the loading history); the description's coefficients are kept.
+Starting from a description (config/robot.yaml), the parameters an as-built robot departs from its
+CAD by are fitted in two stages, so that the twin physics (tdcr.physics, what `--model physics` and
+the residual kinds run) reproduces the measured tips:
 
-Objective: the tip residuals (both tips, x y z, m) of K samples drawn across the dataset's trials,
-solved with their payload; scipy.optimize.least_squares (trust-region reflective, bounded), Jacobian
-by finite differences; each sample's last equilibrium warm-starts its next solve. The result is a
-full description (YAML) that `load_robot(path)` reads, with the fit's figures.
+1. Statics (`calibrate_statics`): the bending modulus of each segment (log-parametrised), each
+   tendon's pitch radius and hole angle, and the base mount (translation, tilt about x and y), on K
+   samples drawn across the trials, each solved alone (no friction) with its payload; tips in
+   tdcr_base through the mount being fitted.
+2. Friction (`calibrate_friction`): the capstan coefficient of the holes, the static/kinetic ratio
+   (stick-slip) and the actuation-path wrap between load cell and base disk
+   (`tendons.actuation_wrap_deg`), on whole trials run in time order through the twin physics
+   (tdcr.learning.physics_base): friction lives in the loading history, which single samples do
+   not have.
+
+Both use scipy.optimize.least_squares (trust-region reflective, bounded, finite-difference
+Jacobian). The result is a full description (YAML) that `load_robot(path)` reads, with the figures.
 """
 
 from __future__ import annotations
@@ -130,7 +136,7 @@ def calibrate_statics(robot: RobotDescription, ds: TipDataset, *, samples: int =
                 out[j] = 1.0            # 1 m: a parameter set without an equilibrium is far from the data
                 continue
             warm[j] = shape
-            out[j] = shape.tips[:2]
+            out[j] = model.to_base(shape.tips[:2])
         return (out - tips).ravel()
 
     t0 = time.perf_counter()
@@ -150,5 +156,100 @@ def calibrate_statics(robot: RobotDescription, ds: TipDataset, *, samples: int =
             "start_mean_tip_error_mm": mean_tip_mm(r0), "fitted_mean_tip_error_mm": mean_tip_mm(res.fun),
             "parameters": dict(zip(_names(robot), map(float, res.x))),
             "start": dict(zip(_names(robot), map(float, x0))), "status": res.message,
-            "friction": "not fitted (static fit); the description's coefficients are kept"}
+            "friction": "not fitted in this stage (calibrate_friction fits it over whole trials)"}
     return CalibrationResult(fitted, info)
+
+
+# Bounds of the friction stage (ours): the 0-0.5 capstan coefficients cover what is measured on real
+# TDCRs (0.1-0.25) with margin; a guide wrap of at most half a turn.
+FRICTION_MU = (0.0, 0.5)
+STATIC_RATIO = (1.0, 2.0)
+ACTUATION_WRAP_DEG = (0.0, 180.0)
+
+
+def with_friction(robot: RobotDescription, mu: float, ratio: float, wrap_deg: float) -> RobotDescription:
+    tendons = robot.tendons.model_copy(update={"friction_coefficient": float(mu),
+                                               "static_friction_coefficient": float(mu * ratio),
+                                               "actuation_wrap_deg": float(wrap_deg)})
+    data = robot.model_dump(mode="json")
+    data["tendons"] = tendons.model_dump(mode="json")
+    return type(robot).model_validate(data)
+
+
+def pick_trials(ds: TipDataset, k: int, seed: int) -> list[str]:
+    """k trials spread over the dataset's shapes and payloads (round robin over those groups)."""
+    rng = np.random.default_rng(seed)
+    groups: dict[tuple, list[str]] = {}
+    for t in rng.permutation(ds.trials):
+        row = int(np.flatnonzero(ds.trial_id == t)[0])
+        groups.setdefault((str(ds.shape[row]), float(ds.payload_g[row]) > 0), []).append(str(t))
+    out: list[str] = []
+    while len(out) < min(k, len(ds.trials)):
+        for g in sorted(groups):
+            if groups[g] and len(out) < k:
+                out.append(groups[g].pop())
+    return out
+
+
+def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int = 8, rows_per_trial: int = 120,
+                       seed: int = 0, max_evaluations: int = 60, progress: bool = False) -> CalibrationResult:
+    """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds`."""
+    from scipy.optimize import least_squares
+
+    from tdcr.learning.physics_base import physics_by_trial
+
+    if ds.tendon_names != robot.tendon_names:
+        raise ModelError(f"dataset tendons {ds.tendon_names} differ from the robot's {robot.tendon_names}")
+    chosen = pick_trials(ds, trials, seed)
+    rows = []
+    for t in chosen:
+        idx = np.flatnonzero(ds.trial_id == t)
+        idx = idx[np.argsort(ds.time[idx], kind="stable")]
+        # Every k-th sample: the capstan law is rate independent, so a thinned path keeps its history.
+        rows.append(idx[:: max(1, int(np.ceil(len(idx) / rows_per_trial)))])
+    rows = np.concatenate(rows)
+    tens, tips = np.clip(ds.tensions[rows], 0.0, None), ds.tips[rows]
+    trial, time_s, pay = ds.trial_id[rows], ds.time[rows], ds.payload_g[rows] / 1000.0
+    evals = [0]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=max_evaluations, desc="calibrate friction", unit="eval", leave=False)
+
+    def residuals(x: np.ndarray) -> np.ndarray:
+        evals[0] += 1
+        if bar is not None:
+            bar.update(1)
+        try:
+            pred = physics_by_trial(with_friction(robot, *(x * unit)), tens, trial, time_s, pay)
+        except ModelError:
+            return np.full(tips.size, 1.0)      # no equilibrium along the path: far from the data
+        return (pred - tips).ravel()
+
+    # Fitted in units of about one step of interest (0.1 of mu, 1 of ratio, 30 deg of wrap), so that
+    # the finite-difference steps (1e-2 of them) are above the stick-slip's small discontinuities.
+    unit = np.array([0.1, 1.0, 30.0])
+    mu0 = robot.tendons.friction_coefficient
+    x0 = np.array([mu0, robot.tendons.static_friction / mu0 if mu0 > 0 else 1.0, robot.tendons.actuation_wrap_deg])
+    x0 = np.clip(x0, [FRICTION_MU[0], STATIC_RATIO[0], ACTUATION_WRAP_DEG[0]],
+                 [FRICTION_MU[1], STATIC_RATIO[1], ACTUATION_WRAP_DEG[1]])
+    lo = np.array([FRICTION_MU[0], STATIC_RATIO[0], ACTUATION_WRAP_DEG[0]]) / unit
+    hi = np.array([FRICTION_MU[1], STATIC_RATIO[1], ACTUATION_WRAP_DEG[1]]) / unit
+    t0 = time.perf_counter()
+    r0 = residuals(x0 / unit)
+    res = least_squares(residuals, x0 / unit, bounds=(lo, hi), diff_step=1e-2, max_nfev=max_evaluations,
+                        method="trf")
+    if bar is not None:
+        bar.close()
+
+    def mean_tip_mm(r: np.ndarray) -> float:
+        return float(np.linalg.norm(r.reshape(-1, 3), axis=1).mean() * 1e3)
+
+    names = ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
+    info = {"method": "scipy.optimize.least_squares (trf) over whole trials through the twin physics",
+            "trials": chosen, "samples": int(len(rows)), "seed": seed, "evaluations": int(evals[0]),
+            "seconds": time.perf_counter() - t0, "start_mean_tip_error_mm": mean_tip_mm(r0),
+            "fitted_mean_tip_error_mm": mean_tip_mm(res.fun),
+            "parameters": dict(zip(names, map(float, res.x * unit))),
+            "start": dict(zip(names, map(float, x0))), "status": res.message}
+    return CalibrationResult(with_friction(robot, *(res.x * unit)), info)

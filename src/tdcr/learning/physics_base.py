@@ -1,13 +1,16 @@
-"""The physics a residual model corrects: the description's Cosserat statics (tdcr.physics.StaticModel).
+"""The physics a model can run on: the description's own twin physics (tdcr.physics.DigitalTwin).
 
-A physics-informed network (kind "gaanet-residual") predicts tips = physics(T) + network(T): the
-statics of the nominal description without friction (what the description alone can say) carry the
-shape, the network learns what they miss (as-built geometry, friction, creep, the mount). This
-base uses the description the model is loaded for (its fingerprint is checked by load_model), so a
-calibrated description (issue 12, `tdcr calibrate`, not built yet) plugs in unchanged.
+Two users: the `physics` model kind (`tdcr evaluate --model physics`, the calibrated Cosserat model
+of issue 12) and the residual kinds ("gaanet-residual": tips = physics(T) + network(T)), where the
+network learns what the physics misses. Both see a description only (config/robot.yaml or a `tdcr
+calibrate` output), never the emulated rig's as-built draw.
 
-Solves are sequential with warm starts (the previous equilibrium), as samples of a trial or of the
-live stream are close; a failed warm solve falls back to StaticModel's own continuation.
+The physics is history-aware: the description's capstan friction in the holes and on the actuation
+path (`tendons.friction_coefficient`, `static_friction_coefficient`, `actuation_wrap_deg`, which
+`tdcr calibrate` fits) carries its pull/release state from one sample to the next, so samples must
+come in time order, as they do live. Tips are in tdcr_base, through the description's base mount.
+`reset()` forgets the history (a new trial offline: the campaign starts every trial from rest).
+A failed warm solve is retried from rest; one that fails from rest too is a ModelError.
 """
 
 from __future__ import annotations
@@ -19,30 +22,51 @@ from tdcr.errors import ModelError, PhysicsError
 
 
 class PhysicsBase:
-    """Tensions (N, m) [N] -> Cosserat tips (N, 2, 3) [m] of the description, no friction, no payload."""
+    """Tensions (N, m) [N] in time order -> tips (N, 2, 3) [m] of the description's twin physics."""
 
-    def __init__(self, robot: RobotDescription) -> None:
-        from tdcr.physics.statics import StaticModel
+    def __init__(self, robot: RobotDescription, *, payload_kg: float = 0.0) -> None:
+        from tdcr.physics.twin import DigitalTwin
 
         self.robot = robot
-        self.model = StaticModel(robot)
-        self._warm = None
+        self.twin = DigitalTwin(robot, payload_kg=payload_kg)
         self.lo, self.hi = robot.limits.tension_min, robot.limits.tension_max
 
-    def one(self, tensions: np.ndarray) -> np.ndarray:
+    def reset(self) -> None:
+        self.twin.reset()
+
+    def one(self, tensions: np.ndarray, payload_kg: float | None = None) -> np.ndarray:
         """(m,) -> (2, 3); tensions are clipped to the description's limits (the physics refuses < 0)."""
         t = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)
+        if payload_kg is not None and payload_kg != self.twin.payload_kg:
+            self.twin.set_payload(payload_kg)
         try:
-            shape = self.model.solve(t, warm=self._warm)
+            state = self.twin.update(t)
         except PhysicsError:
-            self._warm = None
+            self.twin.reset()
             try:
-                shape = self.model.solve(t)
+                state = self.twin.update(t)
             except PhysicsError as err:
-                raise ModelError(f"the physics base has no equilibrium for tensions {t.tolist()}: {err}") from err
-        self._warm = shape
-        return shape.tips[:2]
+                raise ModelError(f"the physics has no equilibrium for tensions {t.tolist()}: {err}") from err
+        return np.stack([state.proximal_tip, state.distal_tip])
 
-    def predict(self, tensions: np.ndarray) -> np.ndarray:
+    def predict(self, tensions: np.ndarray, payload_kg: np.ndarray | float | None = None) -> np.ndarray:
+        """Rows in time order (the friction state runs through them); `payload_kg` per row or one."""
         t = np.asarray(tensions, dtype=float)
-        return np.stack([self.one(row) for row in t]) if len(t) else np.empty((0, 2, 3))
+        if not len(t):
+            return np.empty((0, 2, 3))
+        pay = (np.broadcast_to(np.asarray(payload_kg, dtype=float), (len(t),))
+               if payload_kg is not None else [None] * len(t))
+        return np.stack([self.one(row, None if p is None else float(p)) for row, p in zip(t, pay)])
+
+
+def physics_by_trial(robot: RobotDescription, tensions: np.ndarray, trial_id: np.ndarray, time: np.ndarray,
+                     payload_kg: np.ndarray | None = None) -> np.ndarray:
+    """The physics' tips for every row, trial by trial in time order, each trial from rest."""
+    out = np.empty((len(tensions), 2, 3))
+    base = PhysicsBase(robot)
+    for trial in np.unique(trial_id):
+        idx = np.flatnonzero(trial_id == trial)
+        idx = idx[np.argsort(time[idx], kind="stable")]
+        base.reset()
+        out[idx] = base.predict(tensions[idx], None if payload_kg is None else payload_kg[idx])
+    return out

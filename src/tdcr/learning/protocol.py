@@ -124,8 +124,7 @@ def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: s
     if supported(kind, model_config):
         targets = None
         if get_kind(kind).residual:
-            from tdcr.learning.physics_base import PhysicsBase
-            targets = ds.tips - physics_tips(ds, physics_robot or robot, PhysicsBase)
+            targets = ds.tips - physics_tips(ds, physics_robot or robot)
         r = train_seeds(ds, split, robot, kind=kind, model_config=model_config, cfg=cfg, seeds=seeds,
                         progress=progress, desc=f"{desc} x{len(seeds)} seeds", targets=targets)
         return dict(zip(seeds, r.results)), r.interrupted
@@ -140,15 +139,12 @@ def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: s
     return out, False
 
 
-def physics_tips(ds: TipDataset, robot: RobotDescription, base_cls) -> np.ndarray:
-    """The physics base's tips for every sample, trial by trial in time order (warm starts stay in a trial)."""
-    out = np.empty_like(ds.tips)
-    base = base_cls(robot)
-    for trial in ds.trials:
-        idx = np.flatnonzero(ds.trial_id == trial)
-        idx = idx[np.argsort(ds.time[idx], kind="stable")]
-        out[idx] = base.predict(ds.tensions[idx])
-    return out
+def physics_tips(ds: TipDataset, robot: RobotDescription) -> np.ndarray:
+    """The physics base's tips for every sample, trial by trial in time order, each trial from rest
+    (its friction history runs through the trial, as live); no payload (the live stream has none)."""
+    from tdcr.learning.physics_base import physics_by_trial
+
+    return physics_by_trial(robot, ds.tensions, ds.trial_id, ds.time)
 
 
 def _finish(ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescription, split_name: str, kind: str,
@@ -180,17 +176,13 @@ def _finish(ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescript
 
 
 def _predict_by_trial(model, ds: TipDataset, split: Split) -> np.ndarray:
-    """Test predictions; a residual model's physics runs trial by trial in time order (warm starts
-    within a trial, as live), others in one batch."""
+    """Test predictions; a residual model's physics runs over whole trials in time order (its friction
+    history sees every sample, as live), then the test rows are taken."""
+    past = _past(ds, split, model.history, model.history_stride)
     if getattr(model, "physics", None) is None:
-        return model.predict(ds.tensions[split.test], past=_past(ds, split, model.history, model.history_stride))
-    test = split.test
-    out = np.empty((len(test), 2, 3))
-    for trial in np.unique(ds.trial_id[test]):
-        rows = np.flatnonzero(ds.trial_id[test] == trial)
-        rows = rows[np.argsort(ds.time[test][rows], kind="stable")]
-        out[rows] = model.predict(ds.tensions[test][rows])
-    return out
+        return model.predict(ds.tensions[split.test], past=past)
+    phys = physics_tips(ds, model.physics.robot)[split.test]
+    return model.predict(ds.tensions[split.test], past=past, physics_tips=phys)
 
 
 def _headline(metrics: dict) -> dict:
