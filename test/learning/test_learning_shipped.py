@@ -21,6 +21,12 @@ def test_shipped_report_matches_the_current_twin():
     assert prov["robot_fingerprint"] == robot_fingerprint(load_robot()), \
         "models/report was made with another robot description / twin: regenerate it"
     assert len(prov["seeds"]) >= 3
+    # ... and made on the current default twin (the emulated rig's profile and draw): a test may look
+    # at the as-built rig (models may not).
+    from tdcr.emulation.asbuilt import build_emulated_robot
+
+    assert prov["dataset"].get("twin_fingerprint") == build_emulated_robot(load_robot()).fingerprint(), \
+        "models/report was made on another twin (profile or as-built draw): regenerate it"
 
 
 def test_report_records_its_provenance(twin_dataset, tmp_path):

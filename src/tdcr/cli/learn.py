@@ -99,6 +99,7 @@ def _dataset_info(path: str, ds) -> dict:
     return {"path": str(path), "samples": len(ds), "trials": len(ds.trials), "source": ds.meta.get("source", "?"),
             "seed": ds.meta.get("seed"), "campaign": ds.meta.get("campaign"),
             "twin_profile": ds.meta.get("profile", ds.meta.get("twin_profile", "default")),
+            "asbuilt_seed": ds.meta.get("asbuilt_seed"), "twin_fingerprint": ds.meta.get("twin_fingerprint"),
             "youngs_modulus": ds.meta.get("youngs_modulus"), "friction": ds.meta.get("friction")}
 
 

@@ -209,6 +209,14 @@ class AsBuiltRig:
             "marker_offsets_m": self.marker_offsets.tolist(),
         }
 
+    def fingerprint(self) -> str:
+        """sha256 (16 hex) of the ground truth: changes when the profile, the draw or the nominal
+        description it was drawn around changes (datasets carry it, so a report can say which twin)."""
+        import hashlib
+        import json
+
+        return hashlib.sha256(json.dumps(self.as_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
     @classmethod
     def from_dict(cls, nominal: RobotDescription, d: dict[str, Any]) -> AsBuiltRig:
         """Rebuild from `as_dict()` output (another process, or a bag's metadata)."""

@@ -135,6 +135,8 @@ def generate(robot: RobotDescription, campaign: Campaign, *, seed: int = 0, fric
             # Which twin made it (name and seed only: the as-built values stay out of datasets).
             "twin_profile": asbuilt.profile.name if asbuilt is not None else "ideal",
             "asbuilt_seed": asbuilt.seed if asbuilt is not None else None,
+            # A hash of the twin (profile, draw, description): no values, but it changes when they do.
+            "twin_fingerprint": asbuilt.fingerprint() if asbuilt is not None else None,
             "created": _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime()),
             "trials": json.loads(json.dumps([t.model_dump() for t in campaign.trials]))}
     return TipDataset(**arrays, tendon_names=list(robot.tendon_names), meta=meta), stats
