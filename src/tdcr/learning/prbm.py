@@ -10,9 +10,17 @@ masses m (plus the backbone's own mass, density * pi r^2 l, lumped at the disks)
 The static equilibrium minimises the potential energy
     V(q) = sum_j 1/2 q_j^T K q_j + sum_i T_i len_i(q) - sum_k m_k g . p_k(q)
 (constant tendon tension T_i: the work of tendon i is T_i times its path length in the robot), solved
-per sample by damped Newton with autograd Hessians, batched over samples (torch.func.vmap).
-Friction is not modelled: the measured (actuator-side) tensions act at the disks, as in the paper's
-PRBM. E, G, r and m are calibrated by differential evolution on 24 no-payload samples (calibrate()).
+per sample by damped Newton with the analytic gradient and Hessian, compiled with numba
+(tdcr.learning.prbm_kernels; the derivation is in that file's docstring). Friction is not modelled:
+the measured (actuator-side) tensions act at the disks, as in the paper's PRBM. E, G, r and m are
+calibrated by differential evolution on 24 no-payload samples (calibrate()).
+
+Built from any valid description: any number of segments, subsegments and tendons, per-tendon pitch
+radii, a per-segment modulus (scales that segment's springs relative to the material's: E and G stay
+the calibrated parameters), gravity in any direction and the base mount (gravity is taken into the
+backbone frame, the tips out of it). Until the solve was a torch autograd Hessian under vmap
+(150-340 ms per warm single prediction); the compiled solve converges to the same equilibria
+(test/learning/test_learning_prbm.py checks it against an independent autograd + scipy solve).
 """
 
 from __future__ import annotations
@@ -22,15 +30,18 @@ import time
 from dataclasses import asdict, dataclass
 
 import numpy as np
-import torch
-from torch.func import grad, hessian, vmap
 
 from tdcr.description import RobotDescription
 from tdcr.errors import ModelError
+from tdcr.learning import prbm_kernels as kernels
 
 PARAM_NAMES = ("E", "G", "r", "m")
 # Calibration bounds: E, G in Pa (searched in log10), r in m, m in kg per disk. Wide around TPU 95A.
 DEFAULT_BOUNDS = {"E": (5e6, 3e8), "G": (2e6, 1e8), "r": (2.0e-3, 6.0e-3), "m": (0.0, 0.005)}
+
+
+class PRBMError(ModelError):
+    """The PRBM got unusable inputs (NaN / inf tensions or payloads) or found no equilibrium."""
 
 
 @dataclass
@@ -47,19 +58,8 @@ class PRBMParams:
         return cls(robot.material.youngs_modulus, robot.material.shear_modulus, d / 2, robot.segments[0].disk_mass)
 
 
-def _rot_xyz(a: torch.Tensor) -> torch.Tensor:
-    """Rx(a0) Ry(a1) Rz(a2), (3,) -> (3, 3)."""
-    ca, cb, cc = torch.cos(a)
-    sa, sb, sc = torch.sin(a)
-    one, zero = torch.ones_like(ca), torch.zeros_like(ca)
-    rx = torch.stack([one, zero, zero, zero, ca, -sa, zero, sa, ca]).reshape(3, 3)
-    ry = torch.stack([cb, zero, sb, zero, one, zero, -sb, zero, cb]).reshape(3, 3)
-    rz = torch.stack([cc, -sc, zero, sc, cc, zero, zero, zero, one]).reshape(3, 3)
-    return rx @ ry @ rz
-
-
 class PRBM:
-    """Tensions (N, m) [N] (+ payload [kg]) -> tips (N, 2, 3) [m] for one parameter set."""
+    """Tensions (N, m) [N] (+ payload [kg]) -> tips (N, S, 3) [m] in tdcr_base for one parameter set."""
 
     kind = "prbm"
 
@@ -67,114 +67,88 @@ class PRBM:
                  tol: float = 1e-9):
         self.robot = robot
         self.params = params or PRBMParams.from_robot(robot)
-        self.iterations, self.tol = iterations, tol
+        if not all(math.isfinite(v) for v in asdict(self.params).values()) or self.params.r <= 0:
+            raise PRBMError(f"PRBM parameters must be finite with r > 0, got {asdict(self.params)}")
+        self.iterations, self.tol = int(iterations), float(tol)
         self.tendon_names = robot.tendon_names
         seg_of_sub, lengths = [], []
         for s, seg in enumerate(robot.segments):
             seg_of_sub += [s] * seg.subsegments
             lengths += [seg.subsegment_length] * seg.subsegments
         self.n_sub = len(lengths)
-        self.lengths = torch.tensor(lengths, dtype=torch.float64)                       # (J,)
+        self.lengths = np.array(lengths, dtype=np.float64)                                 # (J,)
+        # A segment's own modulus (a calibrated description) scales its springs against the material's.
+        ratio = [robot.segment_modulus(s) / robot.material.youngs_modulus for s in range(len(robot.segments))]
+        self.kscale = np.array([ratio[s] for s in seg_of_sub], dtype=np.float64)          # (J,)
         ends = np.cumsum([seg.subsegments for seg in robot.segments]) - 1               # last disk per segment
-        self.tip_disks = [int(e) for e in ends]
-        self.disk_mass_base = torch.tensor([robot.segments[s].disk_mass for s in seg_of_sub], dtype=torch.float64)
+        self.tip_disks = np.array([int(e) for e in ends], dtype=np.int64)
         # Per-tendon pitch radii (a calibrated description may give each tendon its own).
         rho = np.asarray(robot.pitch_radii, dtype=float)
         ang = np.array([t.angle for t in robot.tendons.routing])
-        self.holes = torch.tensor(np.stack([rho * np.cos(ang), rho * np.sin(ang), np.zeros_like(ang)], 1))  # (m, 3)
+        self.holes = np.ascontiguousarray(np.stack([rho * np.cos(ang), rho * np.sin(ang), np.zeros_like(ang)], 1))
         # mask[i, j] = 1 if tendon i spans subsegment j (it ends at its segment's last disk)
         mask = np.zeros((robot.n_tendons, self.n_sub))
         for i, t in enumerate(robot.tendons.routing):
             mask[i, : ends[t.segment] + 1] = 1.0
-        self.mask = torch.tensor(mask)
-        self.g = torch.tensor(robot.gravity_vector, dtype=torch.float64)
-        self.density = robot.material.density
-
-    # --- model -----------------------------------------------------------------------------------
-    def _disks(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Forward kinematics: q (J, 3) -> disk positions (J, 3), rotations (J, 3, 3)."""
-        p = torch.zeros(3, dtype=q.dtype)
-        R = torch.eye(3, dtype=q.dtype)
-        ps, Rs = [], []
-        for j in range(self.n_sub):
-            half = torch.stack([torch.zeros((), dtype=q.dtype), torch.zeros((), dtype=q.dtype), self.lengths[j] / 2])
-            p = p + R @ half              # the joint, mid-subsegment
-            R = R @ _rot_xyz(q[j])
-            p = p + R @ half              # the disk at the subsegment's end
-            ps.append(p)
-            Rs.append(R)
-        return torch.stack(ps), torch.stack(Rs)
-
-    def _energy(self, qflat: torch.Tensor, tension: torch.Tensor, payload: torch.Tensor,
-                theta: torch.Tensor) -> torch.Tensor:
-        E, G, r, m = theta
-        q = qflat.reshape(self.n_sub, 3)
-        kb = E * math.pi * r ** 4 / 4 / self.lengths                                   # (J,)
-        kt = G * math.pi * r ** 4 / 2 / self.lengths
-        spring = 0.5 * (kb * (q[:, 0] ** 2 + q[:, 1] ** 2) + kt * q[:, 2] ** 2).sum()
-        ps, Rs = self._disks(q)
-        holes = ps[:, None, :] + torch.einsum("jab,ib->jia", Rs, self.holes)              # (J, m, 3)
-        holes = torch.cat([self.holes[None], holes], 0)                                  # (J+1, m, 3) base first
-        seg = torch.linalg.vector_norm(holes[1:] - holes[:-1], dim=-1)                   # (J, m)
-        tendon = (tension * (seg.T * self.mask).sum(1)).sum()
-        masses = m + self.density * math.pi * r ** 2 * self.lengths                      # (J,) disk + backbone
-        grav = -(masses * (ps @ self.g)).sum() - payload * (ps[-1] @ self.g)
-        return spring + tendon + grav
+        self.mask = mask
+        # The chain is solved in the backbone frame (z along the clamped tangent): gravity goes in, tips out.
+        self._mount = robot.base_mount
+        self.g = np.ascontiguousarray(robot.base_mount.matrix().T @ robot.gravity_vector, dtype=np.float64)
+        self.density = float(robot.material.density)
 
     def solve(self, tensions: np.ndarray, payload_kg: np.ndarray | float = 0.0, *,
-              params: np.ndarray | None = None, q0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Equilibria for N samples: (tips (N, 2, 3) m, joint angles (N, J*3)).
+              params: np.ndarray | None = None, q0: np.ndarray | None = None,
+              strict: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Equilibria for N samples: (tips (N, S, 3) m in tdcr_base, joint angles (N, J*3)).
 
-        `params` (N, 4) gives each sample its own (E, G, r, m) (used by the vectorised calibration).
+        `params` (N, 4) gives each sample its own (E, G, r, m) (used by the vectorised calibration);
+        `q0` (N, J*3) starts Newton elsewhere than straight (a warm start). With `strict`, a sample
+        that does not converge raises PRBMError; otherwise its last iterate is returned (the
+        calibration scores such parameter sets by their tips, as before). `self.last_status` and
+        `self.last_iterations` hold the per-sample outcome of the last call.
         """
-        T = torch.as_tensor(np.asarray(tensions, dtype=np.float64))
+        T = np.ascontiguousarray(tensions, dtype=np.float64)
         n = len(T)
-        pay = torch.as_tensor(np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)).copy())
+        if T.ndim != 2 or T.shape[1] != self.robot.n_tendons:
+            raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {T.shape}")
+        try:
+            pay = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)))
+        except ValueError as err:
+            raise PRBMError(f"payload_kg must be a number or one per sample ({n}), got shape "
+                            f"{np.shape(payload_kg)}") from err
+        for name, arr in (("tensions", T), ("payload_kg", pay)):
+            bad = ~np.isfinite(arr.reshape(n, -1)).all(1) if n else np.zeros(0, bool)
+            if bad.any():
+                raise PRBMError(f"{name} are not finite (NaN / inf) in {int(bad.sum())} of {n} samples, first at "
+                                f"index {int(np.argmax(bad))}")
         if params is None:
             p = self.params
-            theta = torch.tensor([[p.E, p.G, p.r, p.m]], dtype=torch.float64).expand(n, 4)
+            theta = np.broadcast_to(np.array([p.E, p.G, p.r, p.m], dtype=np.float64), (n, 4)).copy()
         else:
-            theta = torch.as_tensor(np.asarray(params, dtype=np.float64))
-        q = torch.zeros(n, self.n_sub * 3, dtype=torch.float64) if q0 is None else torch.as_tensor(q0).clone()
-        f_energy = vmap(self._energy)
-        f_grad = vmap(grad(self._energy))
-        f_hess = vmap(hessian(self._energy))
-        eye = torch.eye(q.shape[1], dtype=torch.float64)
-        energy = f_energy(q, T, pay, theta)
-        active = torch.ones(n, dtype=torch.bool)
-        for _ in range(self.iterations):
-            idx = torch.nonzero(active).flatten()
-            if len(idx) == 0:
-                break
-            qa, Ta, pa, ta = q[idx], T[idx], pay[idx], theta[idx]
-            g = f_grad(qa, Ta, pa, ta)
-            H = f_hess(qa, Ta, pa, ta)
-            # Levenberg damping keeps the step a descent direction when H is not positive definite.
-            lam = 1e-9 + torch.clamp(-torch.linalg.eigvalsh(H)[:, :1], min=0.0) * 1.1
-            step = torch.linalg.solve(H + lam[:, :, None] * eye, g.unsqueeze(-1)).squeeze(-1)
-            alpha = torch.ones(len(idx), dtype=torch.float64)
-            e0 = energy[idx]
-            for _ls in range(12):   # backtracking on the energy, per sample
-                trial = qa - alpha[:, None] * step
-                e1 = f_energy(trial, Ta, pa, ta)
-                ok = e1 <= e0 + 1e-15
-                if ok.all():
-                    break
-                alpha = torch.where(ok, alpha, alpha / 2)
-            q[idx] = qa - alpha[:, None] * step
-            energy[idx] = f_energy(q[idx], Ta, pa, ta)
-            done = step.abs().amax(1) * alpha < self.tol
-            active[idx[done]] = False
-        with torch.no_grad():
-            ps = vmap(lambda qq: self._disks(qq.reshape(self.n_sub, 3))[0])(q)            # (N, J, 3)
-        tips = ps[:, self.tip_disks].numpy()
-        return tips, q.numpy()
+            theta = np.ascontiguousarray(params, dtype=np.float64).reshape(n, 4)
+        dof = self.n_sub * 3
+        q = np.zeros((n, dof)) if q0 is None else np.array(q0, dtype=np.float64).reshape(n, dof)
+        tips = np.empty((n, len(self.tip_disks), 3))
+        status = np.empty(n, dtype=np.int64)
+        used = np.empty(n, dtype=np.int64)
+        kernels.solve_batch(q, T, pay, theta, self.lengths, self.kscale, self.holes, self.mask, self.g, self.density,
+                            self.tip_disks, self.iterations, self.tol, tips, status, used)
+        self.last_status, self.last_iterations = status, used
+        if strict and (status != kernels.STATUS_OK).any():
+            bad = np.flatnonzero(status != kernels.STATUS_OK)
+            i = int(bad[0])
+            why = "diverged (NaN / inf)" if status[i] == kernels.STATUS_INVALID else \
+                f"did not converge in {self.iterations} Newton iterations (tol {self.tol:g} rad)"
+            raise PRBMError(f"PRBM: no equilibrium for {len(bad)} of {n} samples; first, index {i} (tensions "
+                            f"{np.round(T[i], 4).tolist()} N, payload {pay[i]:g} kg): {why}")
+        return self._mount.apply(tips), q
 
     def predict(self, tensions: np.ndarray, *, payload_kg: np.ndarray | float = 0.0) -> np.ndarray:
+        """Tips (N, S, 3) [m]; PRBMError on bad inputs or a sample without an equilibrium."""
         t = np.asarray(tensions, dtype=np.float64)
         if t.ndim != 2 or t.shape[1] != self.robot.n_tendons:
-            raise ModelError(f"tensions must be (N, {self.robot.n_tendons}), got {t.shape}")
-        return self.solve(t, payload_kg)[0]
+            raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {t.shape}")
+        return self.solve(t, payload_kg, strict=True)[0]
 
     def to_dict(self) -> dict:
         return asdict(self.params)
