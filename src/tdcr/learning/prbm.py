@@ -137,8 +137,14 @@ class PRBM:
         if strict and (status != kernels.STATUS_OK).any():
             bad = np.flatnonzero(status != kernels.STATUS_OK)
             i = int(bad[0])
-            why = "diverged (NaN / inf)" if status[i] == kernels.STATUS_INVALID else \
-                f"did not converge in {self.iterations} Newton iterations (tol {self.tol:g} rad)"
+            if status[i] == kernels.STATUS_INVALID:
+                why = "the solve diverged (NaN / inf)"
+            else:
+                why = f"did not converge in {self.iterations} Newton iterations (tol {self.tol:g} rad)"
+                piece = kernels.shortest_piece(q[i], self.lengths, self.holes, self.mask)
+                if piece < 0.05:
+                    why += (f": the chain folded until a tendon's holes nearly meet (piece {piece * 100:.2g} % of its "
+                            "subsegment), a kink of the PRBM's energy; too few subsegments for these tensions")
             raise PRBMError(f"PRBM: no equilibrium for {len(bad)} of {n} samples; first, index {i} (tensions "
                             f"{np.round(T[i], 4).tolist()} N, payload {pay[i]:g} kg): {why}")
         return self._mount.apply(tips), q

@@ -394,3 +394,29 @@ def solve_batch(q, tension, payload, theta, lengths, kscale, holes, mask, gvec, 
         for k in range(tip_disks.shape[0]):
             for r in range(3):
                 tips[s, k, r] = pos[tip_disks[k], r]
+
+
+@njit(cache=True)
+def shortest_piece(q, lengths, holes, mask):
+    """Shortest tendon piece over the joints, as a fraction of its subsegment length, at q (3J,): near 0
+    the chain has folded until two holes meet, a kink of the energy where Newton cannot converge."""
+    nj = lengths.shape[0]
+    rj = np.empty((3, 3))
+    t1 = np.empty((3, 3))
+    t2 = np.empty((3, 3))
+    fx = np.empty((3, 3))
+    fy = np.empty((3, 3))
+    fz = np.empty((3, 3))
+    best = np.inf
+    for j in range(nj):
+        _rot_derivative(q[3 * j: 3 * j + 3], 0, 0, 0, t1, t2, fx, fy, fz, rj)
+        h = lengths[j] / 2.0
+        for i in range(holes.shape[0]):
+            if mask[i, j] == 0.0:
+                continue
+            b0, b1, b2 = holes[i, 0], holes[i, 1], h
+            d0 = -holes[i, 0] + rj[0, 0] * b0 + rj[0, 1] * b1 + rj[0, 2] * b2
+            d1 = -holes[i, 1] + rj[1, 0] * b0 + rj[1, 1] * b1 + rj[1, 2] * b2
+            d2 = h + rj[2, 0] * b0 + rj[2, 1] * b1 + rj[2, 2] * b2
+            best = min(best, math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) / lengths[j])
+    return best
