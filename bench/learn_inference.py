@@ -1,4 +1,4 @@
-"""Batch-1 CPU inference of GAANet next to the MLP (and the PRBM), same run; ends with one JSON line.
+"""Batch-1 CPU inference of GAANet next to the MLP (and the PRBM, single and batched), same run; ends with one JSON line.
 
     nice python bench/learn_inference.py [--gaanet models/gaanet.pt] [--mlp models/mlp.pt] [--epochs-probe 2]
 
@@ -70,10 +70,20 @@ def main() -> int:
         out[f"{name}_200_epochs_s_estimate"] = out[f"{name}_epoch_s"] * 200
         print(f"{name}: forward {out[f'{name}_forward_ms']:.3f} ms, predict {out[f'{name}_predict_ms']:.3f} ms, "
               f"one epoch {out[f'{name}_epoch_s']:.1f} s -> 200 epochs ~{out[f'{name}_200_epochs_s_estimate'] / 60:.1f} min")
+    # PRBM (compiled Newton, tdcr.learning.prbm_kernels): one warm prediction from the straight robot
+    # (the first call loads or compiles the numba kernels), and a campaign-sized batch per sample.
     prbm = PRBM(robot)
-    out["prbm_predict_ms"] = median_time(lambda: prbm.predict(t), repeats=10, warmup=1) * 1e3
+    t0 = time.perf_counter()
+    prbm.predict(t)
+    out["prbm_first_call_s"] = time.perf_counter() - t0
+    out["prbm_predict_ms"] = median_time(lambda: prbm.predict(t), repeats=500, warmup=10) * 1e3
+    rng = np.random.default_rng(0)
+    batch = rng.uniform(robot.limits.tension_min, 4.4, (2000, robot.n_tendons))   # paper campaign peaks ~4.4 N
+    out["prbm_batch_ms_per_sample"] = median_time(lambda: prbm.predict(batch), repeats=5, warmup=1) * 1e3 / len(batch)
+    out["prbm_newton_iterations_max"] = int(prbm.last_iterations.max())
     out["gaanet_over_mlp_forward"] = out["gaanet_forward_ms"] / out["mlp_forward_ms"]
-    print(f"PRBM: {out['prbm_predict_ms']:.1f} ms per prediction; GAANet/MLP forward ratio {out['gaanet_over_mlp_forward']:.2f}")
+    print(f"PRBM: {out['prbm_predict_ms']:.3f} ms per prediction, {out['prbm_batch_ms_per_sample']:.3f} ms per sample "
+          f"in a batch of {len(batch)}; GAANet/MLP forward ratio {out['gaanet_over_mlp_forward']:.2f}")
     print(json.dumps({k: round(v, 5) if isinstance(v, float) else v for k, v in out.items()}))
     return 0
 
