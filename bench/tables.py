@@ -166,7 +166,7 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
             "out: MLP {learn_paper.trials.mlp.mean_pct:.2f} %, GAANet {learn_paper.trials.gaanet.mean_pct:.2f} %, PRBM "
             "{learn_paper.trials.prbm.mean_pct:.2f} %", "`python bench/learn_paper.py --quick`"),
         Row("prediction time", "GAANet {learn_inference.gaanet_predict_ms:.2f} ms, MLP "
-            "{learn_inference.mlp_predict_ms:.2f} ms, PRBM {learn_inference.prbm_predict_ms:.1f} ms",
+            "{learn_inference.mlp_predict_ms:.2f} ms, PRBM {learn_inference.prbm_predict_ms:.3f} ms",
             "`python bench/learn_inference.py`"),
     ]),
     "robustness": ("docs/robustness.md", [
