@@ -65,14 +65,14 @@ def _reference_tips(robot, params: PRBMParams, tension: np.ndarray, payload: flo
     g = torch.tensor(robot.gravity_vector, dtype=t)
     T = torch.tensor(tension, dtype=t)
 
-    def rot(axis: int, a: torch.Tensor) -> torch.Tensor:
+    one, zero = torch.ones((), dtype=t), torch.zeros((), dtype=t)
+
+    def rot(axis: int, a: torch.Tensor) -> torch.Tensor:     # the elementary rotation matrices
         c, s = torch.cos(a), torch.sin(a)
-        m = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-        i, k = [(1, 2), (0, 2), (0, 1)][axis]
-        rows = [[m[r][q] for q in range(3)] for r in range(3)]
-        rows[i][i], rows[k][k] = c, c
-        rows[i][k], rows[k][i] = (-s, s) if axis != 1 else (s, -s)
-        return torch.stack([torch.stack([torch.as_tensor(v, dtype=t) for v in row]) for row in rows])
+        rows = {0: [one, zero, zero, zero, c, -s, zero, s, c],
+                1: [c, zero, s, zero, one, zero, -s, zero, c],
+                2: [c, -s, zero, s, c, zero, zero, zero, one]}[axis]
+        return torch.stack(rows).reshape(3, 3)
 
     def chain(q: torch.Tensor):
         p, R, disks = torch.zeros(3, dtype=t), torch.eye(3, dtype=t), []
@@ -109,7 +109,7 @@ def _reference_tips(robot, params: PRBMParams, tension: np.ndarray, payload: flo
         return float(e.detach()), gr.numpy()
 
     def hess(x):
-        return torch.autograd.functional.hessian(energy, torch.tensor(x, dtype=t)).numpy()
+        return torch.autograd.functional.hessian(energy, torch.tensor(x, dtype=t), vectorize=True).numpy()
 
     res = minimize(fun, np.zeros(3 * len(subs)), jac=True, hess=hess, method="trust-exact",
                    options={"gtol": 1e-10, "maxiter": 200})
