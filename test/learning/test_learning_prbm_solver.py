@@ -217,3 +217,14 @@ def test_newton_converges_quadratically():
     model = PRBM(robot)
     model.predict(rng.uniform(0.2, 4.4, (50, 6)), payload_kg=rng.choice([0.0, 0.05], 50))
     assert (model.last_iterations <= 6).all(), np.bincount(model.last_iterations)
+
+
+def test_non_strict_prediction_counts_samples_without_equilibrium():
+    # The dataset-wide evaluations (tdcr evaluate, tdcr report) score every sample and count failures.
+    coarse = _variant(lambda d: [seg.update(subsegments=1) for seg in d["segments"]])
+    model = PRBM(coarse)
+    t = np.array([[1.0, 0.5, 0.5, 0.5, 0.5, 0.5], [1.3, 2.7, 1.8, 2.5, 1.5, 2.1]])
+    tips = model.predict(t, strict=False)
+    assert model.not_converged == 1 and tips.shape == (2, 2, 3) and np.isfinite(tips).all()
+    model.predict(t[:1])
+    assert model.not_converged == 0

@@ -256,7 +256,15 @@ def _evaluate_prbm(args: argparse.Namespace, robot, ds) -> int:
                                 popsize=5, progress=sys.stderr.isatty())
     test = ds.subset(idx)
     t0 = time.perf_counter()
-    pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
+    if args.model == "prbm":   # counted, not fatal: one sample without an equilibrium must not void the rest
+        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0, strict=False)
+        not_converged = model.not_converged
+        if not_converged:
+            print(f"prbm: warning: {not_converged} of {len(idx)} samples found no equilibrium (their last Newton "
+                  "iterate is scored)", file=sys.stderr)
+    else:
+        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
+        not_converged = 0
     seconds = time.perf_counter() - t0
     metrics = summarise(pred, test, robot)
     t = time_per_prediction(lambda x: model.predict(x), test.tensions[:1], repeats=20, warmup=2)
@@ -269,7 +277,7 @@ def _evaluate_prbm(args: argparse.Namespace, robot, ds) -> int:
                       "mean_pct": a["overall"]["mean_pct"], "proximal_mean_mm": a["proximal"]["mean_mm"],
                       "distal_mean_mm": a["distal"]["mean_mm"], "proximal_mean_pct": a["proximal"]["mean_pct"],
                       "distal_mean_pct": a["distal"]["mean_pct"], "ms_per_prediction": t * 1e3,
-                      "test_seconds": seconds}))
+                      "test_seconds": seconds, "not_converged": not_converged}))
     return 0
 
 

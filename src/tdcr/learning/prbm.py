@@ -149,12 +149,22 @@ class PRBM:
                             f"{np.round(T[i], 4).tolist()} N, payload {pay[i]:g} kg): {why}")
         return self._mount.apply(tips), q
 
-    def predict(self, tensions: np.ndarray, *, payload_kg: np.ndarray | float = 0.0) -> np.ndarray:
-        """Tips (N, S, 3) [m]; PRBMError on bad inputs or a sample without an equilibrium."""
+    def predict(self, tensions: np.ndarray, *, payload_kg: np.ndarray | float = 0.0, strict: bool = True) -> np.ndarray:
+        """Tips (N, S, 3) [m]; PRBMError on bad inputs or (strict) a sample without an equilibrium.
+
+        strict=False (the evaluations over a whole dataset) returns the last iterate of such samples
+        instead; `not_converged` then counts them.
+        """
         t = np.asarray(tensions, dtype=np.float64)
         if t.ndim != 2 or t.shape[1] != self.robot.n_tendons:
             raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {t.shape}")
-        return self.solve(t, payload_kg, strict=True)[0]
+        return self.solve(t, payload_kg, strict=strict)[0]
+
+    @property
+    def not_converged(self) -> int:
+        """Samples of the last call without an equilibrium (0 before any call)."""
+        status = getattr(self, "last_status", None)
+        return 0 if status is None else int((status != kernels.STATUS_OK).sum())
 
     def to_dict(self) -> dict:
         return asdict(self.params)

@@ -103,12 +103,15 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
         model, info = calibrate(robot, ds.tensions[idx], ds.tips[idx], seed=cfg.seed, maxiter=cfg.prbm_maxiter,
                                 popsize=cfg.prbm_popsize, progress=progress)
         t0 = time.perf_counter()
-        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0)
+        # not strict: a test sample without an equilibrium (a calibrated corner of the bounds) keeps its
+        # last Newton iterate and is counted, rather than ending a report after the networks trained
+        pred = model.predict(test.tensions, payload_kg=test.payload_g / 1000.0, strict=False)
         seconds = time.perf_counter() - t0
+        not_converged = model.not_converged
         t_pred = time_per_prediction(lambda x: model.predict(x), test.tensions[:1], repeats=20, warmup=2)
         out["models"]["prbm"] = {"kind": "prbm", "metrics": summarise(pred, test, robot), "calibration": info,
                                  "calibration_samples": idx.tolist(), "test_seconds": seconds,
-                                 "seconds_per_prediction": t_pred}
+                                 "seconds_per_prediction": t_pred, "not_converged": not_converged}
         out["predictions"]["prbm"] = pred
     out["improvement_pct"] = improvements(out["models"])
     out["payload_g"] = test.payload_g
