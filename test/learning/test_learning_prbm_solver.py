@@ -194,6 +194,10 @@ def test_non_finite_inputs_are_a_prbm_error(bad):
         model.predict(np.full((1, 6), 0.5), payload_kg=bad)
     with pytest.raises(PRBMError, match="one per sample"):
         model.predict(t, payload_kg=np.zeros(2))
+    with pytest.raises(PRBMError, match="must be numbers"):
+        model.predict([["a"] * 6])
+    with pytest.raises(PRBMError, match=r"must be \(N, 6\)"):
+        model.predict(np.float64(1.0))
     assert issubclass(PRBMError, ModelError) and issubclass(PRBMError, TdcrError)
 
 

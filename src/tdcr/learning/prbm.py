@@ -18,9 +18,9 @@ calibrated by differential evolution on 24 no-payload samples (calibrate()).
 Built from any valid description: any number of segments, subsegments and tendons, per-tendon pitch
 radii, a per-segment modulus (scales that segment's springs relative to the material's: E and G stay
 the calibrated parameters), gravity in any direction and the base mount (gravity is taken into the
-backbone frame, the tips out of it). Until the solve was a torch autograd Hessian under vmap
-(150-340 ms per warm single prediction); the compiled solve converges to the same equilibria
-(test/learning/test_learning_prbm.py checks it against an independent autograd + scipy solve).
+backbone frame, the tips out of it). The solve used to be a torch autograd Hessian under vmap
+(150-340 ms per warm single prediction); the compiled one converges to the same equilibria
+(test/learning/test_learning_prbm_solver.py checks it against an independent autograd + scipy solve).
 """
 
 from __future__ import annotations
@@ -95,6 +95,8 @@ class PRBM:
         self._mount = robot.base_mount
         self.g = np.ascontiguousarray(robot.base_mount.matrix().T @ robot.gravity_vector, dtype=np.float64)
         self.density = float(robot.material.density)
+        self.last_status = np.zeros(0, dtype=np.int64)       # per sample of the last call: kernels.STATUS_*
+        self.last_iterations = np.zeros(0, dtype=np.int64)   # Newton iterations per sample of the last call
 
     def solve(self, tensions: np.ndarray, payload_kg: np.ndarray | float = 0.0, *,
               params: np.ndarray | None = None, q0: np.ndarray | None = None,
@@ -107,13 +109,16 @@ class PRBM:
         calibration scores such parameter sets by their tips, as before). `self.last_status` and
         `self.last_iterations` hold the per-sample outcome of the last call.
         """
-        T = np.ascontiguousarray(tensions, dtype=np.float64)
-        n = len(T)
+        try:
+            T = np.ascontiguousarray(tensions, dtype=np.float64)
+        except (TypeError, ValueError) as err:
+            raise PRBMError(f"tensions must be numbers, (N, {self.robot.n_tendons}) [N]: {err}") from err
         if T.ndim != 2 or T.shape[1] != self.robot.n_tendons:
             raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {T.shape}")
+        n = len(T)
         try:
             pay = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)))
-        except ValueError as err:
+        except (TypeError, ValueError) as err:
             raise PRBMError(f"payload_kg must be a number or one per sample ({n}), got shape "
                             f"{np.shape(payload_kg)}") from err
         for name, arr in (("tensions", T), ("payload_kg", pay)):
@@ -155,16 +160,12 @@ class PRBM:
         strict=False (the evaluations over a whole dataset) returns the last iterate of such samples
         instead; `not_converged` then counts them.
         """
-        t = np.asarray(tensions, dtype=np.float64)
-        if t.ndim != 2 or t.shape[1] != self.robot.n_tendons:
-            raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {t.shape}")
-        return self.solve(t, payload_kg, strict=strict)[0]
+        return self.solve(tensions, payload_kg, strict=strict)[0]
 
     @property
     def not_converged(self) -> int:
         """Samples of the last call without an equilibrium (0 before any call)."""
-        status = getattr(self, "last_status", None)
-        return 0 if status is None else int((status != kernels.STATUS_OK).sum())
+        return int((self.last_status != kernels.STATUS_OK).sum())
 
     def to_dict(self) -> dict:
         return asdict(self.params)
