@@ -110,14 +110,15 @@ class PRBM:
         `self.last_iterations` hold the per-sample outcome of the last call.
         """
         try:
-            T = np.ascontiguousarray(tensions, dtype=np.float64)
+            # fresh writable C arrays: numba compiles one specialisation per layout / read-only flag
+            T = np.array(tensions, dtype=np.float64, order="C", copy=True)
         except (TypeError, ValueError) as err:
             raise PRBMError(f"tensions must be numbers, (N, {self.robot.n_tendons}) [N]: {err}") from err
         if T.ndim != 2 or T.shape[1] != self.robot.n_tendons:
             raise PRBMError(f"tensions must be (N, {self.robot.n_tendons}), got {T.shape}")
         n = len(T)
         try:
-            pay = np.ascontiguousarray(np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)))
+            pay = np.array(np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)), order="C", copy=True)
         except (TypeError, ValueError) as err:
             raise PRBMError(f"payload_kg must be a number or one per sample ({n}), got shape "
                             f"{np.shape(payload_kg)}") from err
@@ -130,9 +131,9 @@ class PRBM:
             p = self.params
             theta = np.broadcast_to(np.array([p.E, p.G, p.r, p.m], dtype=np.float64), (n, 4)).copy()
         else:
-            theta = np.ascontiguousarray(params, dtype=np.float64).reshape(n, 4)
+            theta = np.array(params, dtype=np.float64, order="C", copy=True).reshape(n, 4)
         dof = self.n_sub * 3
-        q = np.zeros((n, dof)) if q0 is None else np.array(q0, dtype=np.float64).reshape(n, dof)
+        q = np.zeros((n, dof)) if q0 is None else np.array(q0, dtype=np.float64, order="C", copy=True).reshape(n, dof)
         tips = np.empty((n, len(self.tip_disks), 3))
         status = np.empty(n, dtype=np.int64)
         used = np.empty(n, dtype=np.int64)
