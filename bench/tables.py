@@ -100,6 +100,9 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
         Row("paper dataset", "{twin_difficulty.samples} samples in {twin_difficulty.dataset_seconds:.1f} s "
             "({twin_difficulty.profile}, as-built seed {twin_difficulty.asbuilt_seed})",
             "`python bench/twin_difficulty.py --no-learn`"),
+        Row("difficulty", "paper campaign, random split: MLP {twin_difficulty.mlp_random_mm:.2f} mm, PRBM "
+            "{twin_difficulty.prbm_random_mm:.2f} mm mean tip error (paper's robot: 6.40 / 7.12 mm; "
+            "{twin_difficulty.epochs} epochs)", "`python bench/twin_difficulty.py`"),
         Row("hysteresis", "distal tip between pull and release at equal tension: "
             "{twin_difficulty.hysteresis_distal_mean_mm:.1f} mm mean, {twin_difficulty.hysteresis_distal_max_mm:.1f} "
             "mm max", "`python bench/twin_difficulty.py --no-learn`"),
@@ -182,9 +185,19 @@ END = "<!-- figures:end {name} -->"
 _FIELD = re.compile(r"\{([a-z0-9_]+)\.([A-Za-z0-9_.]+)(?::([^}]*))?\}")
 
 
-def latest(records: list[dict], bench: str) -> dict | None:
-    """The last successful record of `bench` in the log (the log is in run order)."""
+def latest(records: list[dict], bench: str, path: str | None = None) -> dict | None:
+    """The last successful record of `bench` in the log (the log is in run order); with `path`, the
+    last one that has that figure (a quick run may leave out what only the full run measures)."""
     ok = [r for r in records if r.get("bench") == bench and r.get("status") == "ok" and r.get("figures")]
+    if path is not None:
+        has = []
+        for r in ok:
+            try:
+                _lookup(r["figures"], path)
+            except KeyError:
+                continue
+            has.append(r)
+        ok = has or ok
     return ok[-1] if ok else None
 
 
@@ -219,11 +232,11 @@ def render_row(row: Row, records: list[dict]) -> str:
 
     def fill(m: re.Match) -> str:
         bench, path, fmt = m.group(1), m.group(2), m.group(3)
-        rec = latest(records, bench)
+        rec = latest(records, bench, path)
         if rec is None:
             missing.append(f"{bench} (never run)")
             return "?"
-        used[bench] = rec
+        used[f"{bench}@{rec.get('date')}"] = rec
         try:
             value = _lookup(rec["figures"], path)
         except KeyError:

@@ -61,6 +61,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--friction-trials", type=int, default=8,
                    help="whole trials the friction stage fits (0: keep the description's friction)")
     c.add_argument("--friction-evaluations", type=int, default=60, help="residual evaluations of the friction stage")
+    c.add_argument("--joint-evaluations", type=int, default=250,
+                   help="evaluations of the last stage, statics and friction together over whole trials (0: skip)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_calibrate)
 
@@ -323,10 +325,21 @@ def _calibrate(args: argparse.Namespace) -> int:
               f"{p['actuation_wrap_deg']:.1f} deg), {fr.info['evaluations']} evaluations, {fr.info['seconds']:.0f} s",
               file=sys.stderr)
         res = CalibrationResult(fr.robot, {**res.info, "friction": friction})
+        if args.joint_evaluations > 0:
+            jt = calibrate_friction(res.robot, ds, trials=args.friction_trials, rows_per_trial=60, seed=args.seed,
+                                    max_evaluations=args.joint_evaluations, progress=progress, statics=True)
+            print(f"statics + friction over the same trials: {jt.info['start_mean_tip_error_mm']:.2f} -> "
+                  f"{jt.info['fitted_mean_tip_error_mm']:.2f} mm, {jt.info['evaluations']} evaluations, "
+                  f"{jt.info['seconds']:.0f} s", file=sys.stderr)
+            friction = {**friction, "joint": jt.info}
+            res = CalibrationResult(jt.robot, {**res.info, "friction": friction})
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fr_text = (f" Friction over {len(friction['trials'])} trials {friction['start_mean_tip_error_mm']:.2f} -> "
                f"{friction['fitted_mean_tip_error_mm']:.2f} mm." if friction else " Friction not fitted.")
+    if friction and "joint" in friction:
+        fr_text += (f" Statics + friction over the trials {friction['joint']['start_mean_tip_error_mm']:.2f} -> "
+                    f"{friction['joint']['fitted_mean_tip_error_mm']:.2f} mm.")
     header = (f"# Calibrated by `tdcr calibrate --data {args.data}` from {robot.source or 'config/robot.yaml'}: "
               f"statics on {i['samples']} samples {i['start_mean_tip_error_mm']:.2f} -> "
               f"{i['fitted_mean_tip_error_mm']:.2f} mm.{fr_text}\n")

@@ -77,11 +77,15 @@ def apply(robot: RobotDescription, x: np.ndarray) -> RobotDescription:
 
 
 def start_vector(robot: RobotDescription) -> np.ndarray:
+    """The parameter vector (see _names) of a description: its own values, the mount's tilt recovered
+    from its rotation (Rx(ax) Ry(ay), as `apply` writes it; the nominal mount gives 0, 0)."""
+    from scipy.spatial.transform import Rotation
+
     t = robot.base_mount.translation
-    # The starting tilt is taken as zero (the nominal mount); its translation is kept.
+    ax, ay, _ = Rotation.from_quat(robot.base_mount.rotation_xyzw).as_euler("XYZ", degrees=True)
     return np.array([math.log(robot.segment_modulus(s)) for s in range(len(robot.segments))]
                     + list(robot.pitch_radii) + [r.angle_deg for r in robot.tendons.routing]
-                    + [t[0], t[1], t[2], 0.0, 0.0])
+                    + [t[0], t[1], t[2], float(ax), float(ay)])
 
 
 def pick_samples(ds: TipDataset, k: int, seed: int) -> np.ndarray:
@@ -113,9 +117,9 @@ def calibrate_statics(robot: RobotDescription, ds: TipDataset, *, samples: int =
     x0 = start_vector(robot)
     n_seg, m = len(robot.segments), robot.n_tendons
     lo = np.concatenate([x0[:n_seg] + math.log(MODULUS_FACTOR[0]), x0[n_seg:n_seg + m] * PITCH_FACTOR[0],
-                         x0[n_seg + m:n_seg + 2 * m] - ANGLE_DEG, x0[-5:-2] - MOUNT_M, [-TILT_DEG, -TILT_DEG]])
+                         x0[n_seg + m:n_seg + 2 * m] - ANGLE_DEG, x0[-5:-2] - MOUNT_M, x0[-2:] - TILT_DEG])
     hi = np.concatenate([x0[:n_seg] + math.log(MODULUS_FACTOR[1]), x0[n_seg:n_seg + m] * PITCH_FACTOR[1],
-                         x0[n_seg + m:n_seg + 2 * m] + ANGLE_DEG, x0[-5:-2] + MOUNT_M, [TILT_DEG, TILT_DEG]])
+                         x0[n_seg + m:n_seg + 2 * m] + ANGLE_DEG, x0[-5:-2] + MOUNT_M, x0[-2:] + TILT_DEG])
     warm: list = [None] * len(idx)
     evals = [0]
     bar = None
@@ -192,8 +196,11 @@ def pick_trials(ds: TipDataset, k: int, seed: int) -> list[str]:
 
 
 def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int = 8, rows_per_trial: int = 120,
-                       seed: int = 0, max_evaluations: int = 60, progress: bool = False) -> CalibrationResult:
-    """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds`."""
+                       seed: int = 0, max_evaluations: int = 60, progress: bool = False,
+                       statics: bool = False) -> CalibrationResult:
+    """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds`;
+    `statics=True` refines the statics parameters together with it (stage 3: single samples bias the
+    statics, since each was pulled or released under friction)."""
     from scipy.optimize import least_squares
 
     from tdcr.learning.physics_base import physics_by_trial
@@ -214,42 +221,64 @@ def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int =
     bar = None
     if progress:
         from tqdm import tqdm
-        bar = tqdm(total=max_evaluations, desc="calibrate friction", unit="eval", leave=False)
+        bar = tqdm(total=max_evaluations, desc="calibrate friction" + (" + statics" if statics else ""),
+                   unit="eval", leave=False)
 
     def residuals(x: np.ndarray) -> np.ndarray:
         evals[0] += 1
         if bar is not None:
             bar.update(1)
         try:
-            pred = physics_by_trial(with_friction(robot, *(x * unit)), tens, trial, time_s, pay)
+            pred = physics_by_trial(robot_of(x * unit), tens, trial, time_s, pay)
         except ModelError:
             return np.full(tips.size, 1.0)      # no equilibrium along the path: far from the data
         return (pred - tips).ravel()
 
-    # Fitted in units of about one step of interest (0.1 of mu, 1 of ratio, 30 deg of wrap), so that
-    # the finite-difference steps (1e-2 of them) are above the stick-slip's small discontinuities.
-    unit = np.array([0.1, 1.0, 30.0])
+    # Fitted in units of about one step of interest (0.1 of mu, 1 of ratio, 30 deg of wrap; 0.1 of log E,
+    # 1 mm of pitch and mount, 3 deg of hole angle, 1 deg of tilt), so that the finite-difference steps
+    # (1e-2 of them) are above the stick-slip's small discontinuities.
+    f_unit = np.array([0.1, 1.0, 30.0])
     mu0 = robot.tendons.friction_coefficient
-    x0 = np.array([mu0, robot.tendons.static_friction / mu0 if mu0 > 0 else 1.0, robot.tendons.actuation_wrap_deg])
-    x0 = np.clip(x0, [FRICTION_MU[0], STATIC_RATIO[0], ACTUATION_WRAP_DEG[0]],
-                 [FRICTION_MU[1], STATIC_RATIO[1], ACTUATION_WRAP_DEG[1]])
-    lo = np.array([FRICTION_MU[0], STATIC_RATIO[0], ACTUATION_WRAP_DEG[0]]) / unit
-    hi = np.array([FRICTION_MU[1], STATIC_RATIO[1], ACTUATION_WRAP_DEG[1]]) / unit
+    f0 = np.array([mu0, robot.tendons.static_friction / mu0 if mu0 > 0 else 1.0, robot.tendons.actuation_wrap_deg])
+    f_lo = np.array([FRICTION_MU[0], STATIC_RATIO[0], ACTUATION_WRAP_DEG[0]])
+    f_hi = np.array([FRICTION_MU[1], STATIC_RATIO[1], ACTUATION_WRAP_DEG[1]])
+    f0 = np.clip(f0, f_lo, f_hi)
+    if statics:
+        n_seg, m = len(robot.segments), robot.n_tendons
+        s0 = start_vector(robot)
+        s_unit = np.concatenate([np.full(n_seg, 0.1), np.full(m, 1e-3), np.full(m, 3.0), np.full(3, 1e-3), [1.0, 1.0]])
+        s_span = np.concatenate([np.full(n_seg, math.log(MODULUS_FACTOR[1])), s0[n_seg:n_seg + m] * (PITCH_FACTOR[1] - 1),
+                                 np.full(m, ANGLE_DEG), np.full(3, MOUNT_M), [TILT_DEG, TILT_DEG]])
+        x0, unit = np.concatenate([s0, f0]), np.concatenate([s_unit, f_unit])
+        lo, hi = np.concatenate([s0 - s_span, f_lo]) / unit, np.concatenate([s0 + s_span, f_hi]) / unit
+        names = _names(robot) + ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
+
+        def robot_of(x: np.ndarray) -> RobotDescription:
+            return with_friction(apply(robot, x[:len(s0)]), *x[len(s0):])
+    else:
+        x0, unit, lo, hi = f0, f_unit, f_lo / f_unit, f_hi / f_unit
+        names = ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
+
+        def robot_of(x: np.ndarray) -> RobotDescription:
+            return with_friction(robot, *x)
+
     t0 = time.perf_counter()
     r0 = residuals(x0 / unit)
-    res = least_squares(residuals, x0 / unit, bounds=(lo, hi), diff_step=1e-2, max_nfev=max_evaluations,
-                        method="trf")
+    # max_nfev counts the iterations' own evaluations, not the Jacobian's (one per parameter): bound
+    # the total, which is what costs.
+    res = least_squares(residuals, np.clip(x0 / unit, lo, hi), bounds=(lo, hi), diff_step=1e-2,
+                        max_nfev=max(1, max_evaluations // (len(x0) + 1)), method="trf")
     if bar is not None:
         bar.close()
 
     def mean_tip_mm(r: np.ndarray) -> float:
         return float(np.linalg.norm(r.reshape(-1, 3), axis=1).mean() * 1e3)
 
-    names = ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
-    info = {"method": "scipy.optimize.least_squares (trf) over whole trials through the twin physics",
+    info = {"method": "scipy.optimize.least_squares (trf) over whole trials through the twin physics"
+                      + (", statics and friction together" if statics else ", friction"),
             "trials": chosen, "samples": int(len(rows)), "seed": seed, "evaluations": int(evals[0]),
             "seconds": time.perf_counter() - t0, "start_mean_tip_error_mm": mean_tip_mm(r0),
             "fitted_mean_tip_error_mm": mean_tip_mm(res.fun),
             "parameters": dict(zip(names, map(float, res.x * unit))),
             "start": dict(zip(names, map(float, x0))), "status": res.message}
-    return CalibrationResult(with_friction(robot, *(res.x * unit)), info)
+    return CalibrationResult(robot_of(res.x * unit), info)
