@@ -61,6 +61,18 @@ class TrialEvent:
     extra: dict = field(default_factory=dict)
 
 
+def payload_from_event(data: str) -> float | None:
+    """Payload [kg] of a /tdcr/trial/event JSON (its `payload_g`), None if absent or not a mass."""
+    import json
+    import math
+
+    try:
+        grams = float(json.loads(data).get("payload_g"))
+    except (ValueError, TypeError, AttributeError):
+        return None
+    return grams * 1e-3 if math.isfinite(grams) and grams >= 0 else None
+
+
 @dataclass(frozen=True, slots=True)
 class Health:
     """One diagnostic status, as a plain record (nodes turn it into diagnostic_msgs)."""

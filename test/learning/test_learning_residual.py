@@ -80,3 +80,27 @@ def test_physics_base_carries_the_friction_history():
     assert bend(j) > bend(i) + 1e-4
     flat = PhysicsBase(_frictionless(robot)).predict(path)
     np.testing.assert_allclose(flat[i], flat[j], atol=1e-7)    # no friction: no memory
+
+
+def test_residual_physics_hangs_the_trial_payload_offline_and_live(tmp_path):
+    """The residual kind's physics takes the trial's payload (the estimator follows /tdcr/trial/event):
+    offline through predict(payload_kg=), live through set_payload; both equal cold statics with it."""
+    robot = load_robot()
+    flat = _frictionless(robot)
+    torch.manual_seed(0)
+    cfg = GAANetConfig(dropout=0.0)
+    rng = np.random.default_rng(0)
+    norm = Normaliser.fit(rng.uniform(0, 4.9, (50, 6)), rng.normal(0, 1e-3, (50, 2, 3)))
+    path = save_artifact(tmp_path / "r.pt", kind="gaanet-residual", config=cfg.to_dict(), module=GAANet(cfg).eval(),
+                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=flat)
+    t = 0.3 + np.outer(np.linspace(0, 1, 4), [3.0, 0.1, 0.1, 2.0, 0.1, 2.0])
+    statics = StaticModel(flat)
+    loaded = np.stack([statics.to_base(statics.solve(row, payload_kg=0.02).tips[:2]) for row in t])
+    bare = np.stack([statics.to_base(statics.solve(row).tips[:2]) for row in t])
+    assert np.abs(loaded - bare).max() > 5e-3                  # 20 g at the tip straightens the robot
+    model = load_model(path, robot=robot)
+    net = model.predict(t) - bare
+    np.testing.assert_allclose(model.predict(t, payload_kg=0.02), loaded + net, atol=1e-6)
+    live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
+    live.set_payload(0.02)
+    np.testing.assert_allclose(np.stack([live(row, k / 120) for k, row in enumerate(t)]), loaded + net, atol=1e-6)

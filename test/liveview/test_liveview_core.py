@@ -11,7 +11,8 @@ import pytest
 from mcap.records import Schema
 from mcap_ros2.decoder import DecoderFactory
 
-from tdcr.liveview.backbone import BackboneModel, BackboneWorker, TensionSample, payload_from_event
+from tdcr.interfaces import payload_from_event
+from tdcr.liveview.backbone import BackboneModel, BackboneWorker, TensionSample
 from tdcr.liveview.channels import live_topics, ros2msg_definition
 from tdcr.liveview.layout import LAYOUT_FILE, build_layout, mosaic_leaves, referenced_topics, render
 from tdcr.liveview.scene import LINE_STRIP, SPHERE_LIST, backbone_markers

@@ -85,6 +85,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--threads", type=int, default=1)
     r.add_argument("--workers", type=int, default=1, help="run the splits in this many parallel processes")
     r.add_argument("--robot")
+    r.add_argument("--calibrate-physics", action="store_true",
+                   help="calibrate the twin physics (as `tdcr calibrate`) on each split's training part: the "
+                        "residual runs correct it, and it is reported as a model beside the PRBM")
     r.add_argument("--physics-robot", default=None,
                    help="description whose statics residual kinds correct (e.g. a `tdcr calibrate` output; "
                         "default --robot)")
@@ -190,7 +193,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     past = (history_windows(ds.tensions, ds.trial_id, ds.time, model.history, model.history_stride)[idx]
             if model.history else None)
     test = ds.subset(idx)
-    metrics = summarise(model.predict(test.tensions, past=past), test, robot)
+    phys = None
+    if model.physics is not None:   # the physics over whole trials in time order (friction history), with payloads
+        from tdcr.learning.physics_base import physics_by_trial
+        phys = physics_by_trial(model.physics.robot, ds.tensions, ds.trial_id, ds.time, ds.payload_g / 1000.0)[idx]
+    metrics = summarise(model.predict(test.tensions, past=past, physics_tips=phys), test, robot)
     one = test.tensions[:1]
     one_past = np.repeat(one[:, None], model.history, 1) if model.history else None
     t = time_per_prediction(lambda x: model.predict(x, past=one_past), one)
@@ -299,7 +306,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     import yaml
 
     from tdcr.dataset import load_dataset
-    from tdcr.learning.calibrate import CalibrationResult, calibrate_friction, calibrate_statics
+    from tdcr.learning.calibrate import calibrate_twin
 
     robot = _robot(args)
     ds = load_dataset(args.data)
@@ -308,31 +315,12 @@ def _calibrate(args: argparse.Namespace) -> int:
         split = make_split(ds, args.split, seed=args.seed)
         ds = ds.subset(split.train)
     progress = not args.quiet and sys.stderr.isatty()
-    res = calibrate_statics(robot, ds, samples=args.samples, seed=args.seed, max_evaluations=args.max_evaluations,
-                            progress=progress)
+    res = calibrate_twin(robot, ds, seed=args.seed, samples=args.samples, statics_evaluations=args.max_evaluations,
+                         friction_trials=args.friction_trials, friction_evaluations=args.friction_evaluations,
+                         joint_evaluations=args.joint_evaluations, progress=progress,
+                         log=lambda line: print(line, file=sys.stderr))
     i = res.info
-    print(f"statics: mean tip error {i['start_mean_tip_error_mm']:.2f} -> {i['fitted_mean_tip_error_mm']:.2f} mm "
-          f"on {i['samples']} samples, {i['evaluations']} evaluations, {i['seconds']:.0f} s", file=sys.stderr)
-    friction = None
-    if args.friction_trials > 0:
-        fr = calibrate_friction(res.robot, ds, trials=args.friction_trials, seed=args.seed,
-                                max_evaluations=args.friction_evaluations, progress=progress)
-        friction = fr.info
-        p = fr.info["parameters"]
-        print(f"friction: mean tip error over {len(fr.info['trials'])} whole trials "
-              f"{fr.info['start_mean_tip_error_mm']:.2f} -> {fr.info['fitted_mean_tip_error_mm']:.2f} mm "
-              f"(mu {p['friction_coefficient']:.3f}, static x{p['static_ratio']:.2f}, actuation wrap "
-              f"{p['actuation_wrap_deg']:.1f} deg), {fr.info['evaluations']} evaluations, {fr.info['seconds']:.0f} s",
-              file=sys.stderr)
-        res = CalibrationResult(fr.robot, {**res.info, "friction": friction})
-        if args.joint_evaluations > 0:
-            jt = calibrate_friction(res.robot, ds, trials=args.friction_trials, rows_per_trial=60, seed=args.seed,
-                                    max_evaluations=args.joint_evaluations, progress=progress, statics=True)
-            print(f"statics + friction over the same trials: {jt.info['start_mean_tip_error_mm']:.2f} -> "
-                  f"{jt.info['fitted_mean_tip_error_mm']:.2f} mm, {jt.info['evaluations']} evaluations, "
-                  f"{jt.info['seconds']:.0f} s", file=sys.stderr)
-            friction = {**friction, "joint": jt.info}
-            res = CalibrationResult(jt.robot, {**res.info, "friction": friction})
+    friction = i.get("friction") if args.friction_trials > 0 else None
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fr_text = (f" Friction over {len(friction['trials'])} trials {friction['start_mean_tip_error_mm']:.2f} -> "
@@ -373,7 +361,8 @@ def _report(args: argparse.Namespace) -> int:
                          train=TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, threads=args.threads),
                          artefact_dir=out / "artefacts", workers=args.workers,
                          seeds=tuple(int(v) for v in args.seeds.split(",")),
-                         physics_robot=_load_physics(args.physics_robot))
+                         physics_robot=_load_physics(args.physics_robot),
+                         calibrate_physics=args.calibrate_physics)
     info = _dataset_info(args.data, ds)
     try:
         results = run_protocol(ds, robot, cfg, progress=not args.quiet, dataset_info=info)

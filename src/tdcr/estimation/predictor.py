@@ -27,6 +27,10 @@ class LivePredictor(Protocol):
         """(N, m) tensions [N] (stamps (N,) s, oldest first) -> (N, 2, 3) tips [m]."""
         ...
 
+    def set_payload(self, kg: float) -> None:
+        """The payload [kg] at the tip from now on (used by models with physics)."""
+        ...
+
 
 def _batch(tensions: np.ndarray, n_tendons: int) -> np.ndarray:
     t = np.asarray(tensions, dtype=np.float64)
@@ -53,6 +57,9 @@ class FusedPredictor:
         if self._physics is not None:
             return self._net(tensions) + self._physics.one(tensions)
         return self._net(tensions)
+
+    def set_payload(self, kg: float) -> None:
+        set_payload(self._physics, kg)
 
     def predict(self, tensions: np.ndarray, stamps: np.ndarray | None = None) -> np.ndarray:
         """Batch: the fused path row by row (a static map: stamps do not matter)."""
@@ -159,6 +166,16 @@ class EagerPredictor:
             y = self._module(x, past)
         out = self._norm.denormalise_output(y.double().cpu().numpy())                      # (N, 2, 3) m
         return out + self._physics.predict(t) if self._physics is not None else out
+
+    def set_payload(self, kg: float) -> None:
+        set_payload(self._physics, kg)
+
+
+def set_payload(physics, kg: float) -> None:
+    """Tell a residual model's physics the payload at the tip (the trial's, /tdcr/trial/event); models
+    without physics take tensions only and ignore it."""
+    if physics is not None:
+        physics.set_payload(kg)
 
 
 def cuda_available() -> bool:

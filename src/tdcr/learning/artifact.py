@@ -110,11 +110,12 @@ class TipModel:
 
     @torch.no_grad()
     def predict(self, tensions: np.ndarray, *, past: np.ndarray | None = None, batch_size: int = 4096,
-                physics_tips: np.ndarray | None = None) -> np.ndarray:
+                physics_tips: np.ndarray | None = None, payload_kg: np.ndarray | float | None = None) -> np.ndarray:
         """Tip positions (N, 2, 3) [m] for tensions (N, m) [N] in `tendon_names` order.
 
         A residual kind adds its physics, run over the rows in order (their friction history), or
-        `physics_tips` (N, 2, 3) when the caller ran it over a longer series (e.g. whole trials).
+        `physics_tips` (N, 2, 3) when the caller ran it over a longer series (e.g. whole trials); its
+        physics takes the payload hanging at the tip (`payload_kg`, per row or one; None: none).
 
         The hysteresis-aware kind also needs `past` (N, H, m) [N]; without it the rows of `tensions`
         are taken as one consecutive series (e.g. a trial) and the history is built from them
@@ -137,7 +138,8 @@ class TipModel:
                 p = torch.from_numpy(self.normalise_input(past[a:a + batch_size])).to(self.device)
             out[a:a + batch_size] = self.denormalise_output(self.module(x, p).double().cpu().numpy())
         if self.physics is not None:
-            out += self.physics.predict(t) if physics_tips is None else np.asarray(physics_tips, dtype=np.float64)
+            out += (self.physics.predict(t, payload_kg) if physics_tips is None
+                    else np.asarray(physics_tips, dtype=np.float64))
         return out
 
     def __repr__(self) -> str:

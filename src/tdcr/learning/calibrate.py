@@ -282,3 +282,40 @@ def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int =
             "parameters": dict(zip(names, map(float, res.x * unit))),
             "start": dict(zip(names, map(float, x0))), "status": res.message}
     return CalibrationResult(robot_of(res.x * unit), info)
+
+
+def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, samples: int = 40,
+                   statics_evaluations: int = 400, friction_trials: int = 8, friction_evaluations: int = 60,
+                   joint_evaluations: int = 250, progress: bool = False,
+                   log=None) -> CalibrationResult:
+    """The three stages (module docstring) in order; `log(str)` gets one line per stage."""
+    res = calibrate_statics(robot, ds, samples=samples, seed=seed, max_evaluations=statics_evaluations,
+                            progress=progress)
+    i = res.info
+    if log:
+        log(f"statics: mean tip error {i['start_mean_tip_error_mm']:.2f} -> {i['fitted_mean_tip_error_mm']:.2f} mm "
+            f"on {i['samples']} samples, {i['evaluations']} evaluations, {i['seconds']:.0f} s")
+    if friction_trials <= 0:
+        return res
+    fr = calibrate_friction(res.robot, ds, trials=friction_trials, seed=seed, max_evaluations=friction_evaluations,
+                            progress=progress)
+    friction = fr.info
+    if log:
+        p = fr.info["parameters"]
+        log(f"friction: mean tip error over {len(fr.info['trials'])} whole trials "
+            f"{fr.info['start_mean_tip_error_mm']:.2f} -> {fr.info['fitted_mean_tip_error_mm']:.2f} mm "
+            f"(mu {p['friction_coefficient']:.3f}, static x{p['static_ratio']:.2f}, actuation wrap "
+            f"{p['actuation_wrap_deg']:.1f} deg), {fr.info['evaluations']} evaluations, {fr.info['seconds']:.0f} s")
+    out = fr.robot
+    if joint_evaluations > 0:
+        jt = calibrate_friction(fr.robot, ds, trials=friction_trials, rows_per_trial=60, seed=seed,
+                                max_evaluations=joint_evaluations, progress=progress, statics=True)
+        if log:
+            log(f"statics + friction over the same trials: {jt.info['start_mean_tip_error_mm']:.2f} -> "
+                f"{jt.info['fitted_mean_tip_error_mm']:.2f} mm, {jt.info['evaluations']} evaluations, "
+                f"{jt.info['seconds']:.0f} s")
+        friction = {**friction, "joint": jt.info}
+        out = jt.robot
+    return CalibrationResult(out, {**res.info, "friction": friction,
+                                   "seconds_total": res.info["seconds"] + friction["seconds"]
+                                   + friction.get("joint", {}).get("seconds", 0.0)})

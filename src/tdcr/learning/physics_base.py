@@ -34,6 +34,14 @@ class PhysicsBase:
     def reset(self) -> None:
         self.twin.reset()
 
+    @property
+    def payload_kg(self) -> float:
+        return self.twin.payload_kg
+
+    def set_payload(self, kg: float) -> None:
+        """The payload at the tip from now on (live: the trial's, from /tdcr/trial/event)."""
+        self.twin.set_payload(kg)
+
     def one(self, tensions: np.ndarray, payload_kg: float | None = None) -> np.ndarray:
         """(m,) -> (2, 3); tensions are clipped to the description's limits (the physics refuses < 0)."""
         t = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)

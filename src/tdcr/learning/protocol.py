@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +52,9 @@ class ProtocolConfig:
     workers: int = 1               # >1: the splits run in parallel processes (one per split)
     seeds: tuple[int, ...] = (0, 1, 2)  # training seeds per run (init + shuffling); reported mean +- std
     physics_robot: RobotDescription | None = None  # residual kinds: the (calibrated) statics they correct
+    # Calibrate the twin physics (tdcr.learning.calibrate) on each split's training part: the residual
+    # runs correct it, and it is reported as a model ("physics") beside the PRBM. Overrides physics_robot.
+    calibrate_physics: bool = False
 
 
 def prbm_samples(ds: TipDataset, split: Split, k: int, seed: int) -> np.ndarray:
@@ -71,6 +74,10 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
     split = make_split(ds, split_name, seed=cfg.seed)
     test = ds.subset(split.test)
     out: dict = {"split": split.summary(ds), "models": {}, "predictions": {}}
+    if cfg.calibrate_physics:
+        physics_robot, out["models"]["physics"], out["predictions"]["physics"] = _calibrated_physics(
+            ds, split, test, robot, cfg.seed, progress, split_name)
+        cfg = replace(cfg, physics_robot=physics_robot)
     for name in cfg.runs:
         kind, mcfg, constraints = RUNS[name]
         tcfg = TrainConfig(**{**cfg.train.__dict__, "constraints": constraints})
@@ -144,10 +151,11 @@ def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: s
 
 def physics_tips(ds: TipDataset, robot: RobotDescription) -> np.ndarray:
     """The physics base's tips for every sample, trial by trial in time order, each trial from rest
-    (its friction history runs through the trial, as live); no payload (the live stream has none)."""
+    (its friction history runs through the trial, as live), with each trial's payload (the operator
+    mounts it and the trial runner announces it on /tdcr/trial/event, which the estimator follows)."""
     from tdcr.learning.physics_base import physics_by_trial
 
-    return physics_by_trial(robot, ds.tensions, ds.trial_id, ds.time)
+    return physics_by_trial(robot, ds.tensions, ds.trial_id, ds.time, ds.payload_g / 1000.0)
 
 
 def _finish(ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescription, split_name: str, kind: str,
@@ -176,6 +184,33 @@ def _finish(ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescript
                   tendon_names=robot.tendon_names, robot=robot, training=training, physics=physics,
                   metrics={split_name: {"test": metrics, "seconds_per_prediction": t_pred}})
     return entry, pred
+
+
+def _calibrated_physics(ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescription, seed: int,
+                        progress: bool, split_name: str) -> tuple[RobotDescription, dict, np.ndarray]:
+    """Calibrate the twin physics on the split's training part; evaluate it on the test part (whole
+    trials in time order, with payloads), timed per warm prediction."""
+    import sys
+
+    from tdcr.learning.calibrate import calibrate_twin
+    from tdcr.learning.physics_base import PhysicsBase
+
+    res = calibrate_twin(robot, ds.subset(split.train), seed=seed, progress=progress,
+                         log=(lambda line: print(f"{split_name}: calibrate {line}", file=sys.stderr)) if progress else None)
+    t0 = time.perf_counter()
+    pred = physics_tips(ds, res.robot)[split.test]
+    seconds = time.perf_counter() - t0
+    live = PhysicsBase(res.robot)
+    t_pred = time_per_prediction(lambda x: live.predict(x), test.tensions[:1], repeats=20, warmup=2)
+    entry = {"kind": "physics", "metrics": summarise(pred, test, robot), "test_seconds": seconds,
+             "seconds_per_prediction": t_pred,
+             "calibration": {"method": "tdcr.learning.calibrate.calibrate_twin (statics, friction, both)",
+                             "seconds": res.info.get("seconds_total", res.info["seconds"]),
+                             "statics_fit_mm": res.info["fitted_mean_tip_error_mm"],
+                             "trials_fit_mm": res.info.get("friction", {}).get("joint", {}).get(
+                                 "fitted_mean_tip_error_mm") if isinstance(res.info.get("friction"), dict) else None},
+             "physics_robot": res.robot.model_dump(mode="json")}
+    return res.robot, entry, pred
 
 
 def _predict_by_trial(model, ds: TipDataset, split: Split) -> np.ndarray:

@@ -11,7 +11,8 @@ LABELS = {"prbm": "PRBM", "mlp": "MLP", "gaanet": "GAANet", "gaanet_hysteresis":
           "gaanet_no_constraints": "GAANet w/o constraints", "gaanet_no_attention": "GAANet w/o attention",
           "gaanet_neither": "GAANet w/o attention & constraints",
           "gaanet_no_dropout": "GAANet w/o dropout (ours, not the paper's)",
-          "gaanet_residual": "physics + GAANet residual (ours)"}
+          "gaanet_residual": "calibrated physics + GAANet residual (ours; knows the payload)",
+          "physics": "calibrated Cosserat physics (ours; knows the payload)"}
 ABLATION = (("gaanet", "With Attention & Geometric Constraints"),
             ("gaanet_no_attention", "Without Attention, With Geometric Constraints"),
             ("gaanet_no_constraints", "With Attention, Without Geometric Constraints"),
@@ -35,7 +36,7 @@ def table_one(models: dict, group: str) -> list[str]:
     rows = ["| model | DS mean % | DS std % | PS mean % | PS std % | overall mm (mean ± std) | "
             "overall % across seeds (mean ± std of the seeds' means) |",
             "|---|---|---|---|---|---|---|"]
-    for name in ("prbm", "mlp", "gaanet", "gaanet_no_dropout", "gaanet_hysteresis", "gaanet_residual"):
+    for name in ("prbm", "physics", "mlp", "gaanet", "gaanet_no_dropout", "gaanet_hysteresis", "gaanet_residual"):
         if name not in models or models[name]["metrics"][group]["overall"].get("n", 0) == 0:
             continue
         m = models[name]["metrics"][group]
@@ -68,7 +69,7 @@ def box_plots(split_result: dict, path: Path, title: str, tips: np.ndarray) -> P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in ("prbm", "mlp", "gaanet", "gaanet_hysteresis", "gaanet_residual")
+    names = [n for n in ("prbm", "physics", "mlp", "gaanet", "gaanet_hysteresis", "gaanet_residual")
              if n in split_result["predictions"]]
     payload = np.asarray(split_result["payload_g"]) > 0
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True)

@@ -211,15 +211,3 @@ class BackboneWorker:
             msg = f"no backbone: {s.last_rejection}" if level == Health.WARN else "no tension input"
             return Health("live view backbone", level, msg, values)
         return Health("live view backbone", Health.OK, f"{s.solved} shapes solved", values)
-
-
-def payload_from_event(data: str) -> float | None:
-    """Payload [kg] of a /tdcr/trial/event JSON (docs/acquisition.md: `payload_g`), None if absent/bad."""
-    import json
-
-    try:
-        grams = json.loads(data).get("payload_g")
-        grams = float(grams)
-    except (ValueError, TypeError, AttributeError):
-        return None
-    return grams * 1e-3 if np.isfinite(grams) and grams >= 0 else None

@@ -22,7 +22,7 @@ from geometry_msgs.msg import Point, Pose, PoseArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import ColorRGBA
+from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from tdcr.description import load_robot
@@ -30,7 +30,8 @@ from tdcr.errors import ModelError, TdcrError
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
 from rclpy.serialization import serialize_message
 
-from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips, to_time
+from tdcr.interfaces import payload_from_event
+from tdcr.nodes.common import EVENT_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips, to_time
 from tdcr.nodes.runner import run
 from tdcr.paths import models_dir
 
@@ -153,6 +154,8 @@ class EstimatorNode(Node):
         self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_QOS)
         self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS)
         self.create_subscription(PoseArray, t.mocap_tips, self._on_mocap, SENSOR_QOS)
+        # The trial's payload (latched): a residual model's physics hangs it at the tip.
+        self.create_subscription(String, t.trial_event, self._on_trial_event, EVENT_QOS)
         self.diagnostics = DiagnosticsPublisher(self, self._health, topic=t.diagnostics, hardware_id="estimator")
         self.create_timer(0.1, self.diagnostics.check_change)   # a burst of rejections shows within 0.1 s
         self.create_timer(error_period, self._publish_error)
@@ -162,6 +165,11 @@ class EstimatorNode(Node):
                                f"{input_topic} -> {t.estimate_tips}")
 
     # -- callbacks ----------------------------------------------------------------------------------
+    def _on_trial_event(self, msg: String) -> None:
+        kg = payload_from_event(msg.data)
+        if kg is not None:
+            self.predictor.set_payload(kg)
+
     def _on_tension(self, msg: JointState, info) -> None:
         received = info["received_timestamp"]
         gap, self._last_arrival = received - self._last_arrival, received

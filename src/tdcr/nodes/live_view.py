@@ -25,7 +25,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdcr.acquisition import bagio
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
-from tdcr.liveview.backbone import BackboneFrame, BackboneModel, BackboneWorker, TensionSample, payload_from_event
+from tdcr.interfaces import payload_from_event
+from tdcr.liveview.backbone import BackboneFrame, BackboneModel, BackboneWorker, TensionSample
 from tdcr.liveview.channels import live_topics
 from tdcr.liveview.scene import backbone_markers
 from tdcr.liveview.server import LiveViewServer
