@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -69,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate of every network (paper: 1e-4)")
     r.add_argument("--seed", type=int, default=0, help="split seed")
     r.add_argument("--seeds", default="0,1,2",
-                   help="training seeds per network (>= 3 for mean ± std; trained together, one stacked pass)")
+                   help="training seeds per network (>= 3 for mean ± std; stacked, spread over --workers processes)")
     r.add_argument("--splits", default="random,trials")
     r.add_argument("--runs", default=None, help="comma list of runs (default: all, see tdcr.learning.protocol.RUNS)")
     r.add_argument("--no-prbm", action="store_true")
@@ -78,7 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--reuse", action="store_true",
                    help="evaluate artefacts already in OUT/artefacts instead of re-training them")
     r.add_argument("--threads", type=int, default=1)
-    r.add_argument("--workers", type=int, default=1, help="run the splits in this many parallel processes")
+    r.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                   help="training processes (one core each): each network's seeds are split over them "
+                        "(default: 2, or 1 on a single core)")
     r.add_argument("--robot")
     r.add_argument("--physics-robot", default=None,
                    help="description whose statics residual kinds correct (e.g. a `tdcr calibrate` output; "

@@ -49,7 +49,7 @@ class ProtocolConfig:
     seed: int = 0
     train: TrainConfig = field(default_factory=TrainConfig)
     artefact_dir: Path | None = None   # where {split}/{run}.pt go (models/ ships the random-split ones)
-    workers: int = 1               # >1: the splits run in parallel processes (one per split)
+    workers: int = 2               # training processes per network: its seeds split over them (one core each)
     seeds: tuple[int, ...] = (0, 1, 2)  # training seeds per run (init + shuffling); reported mean +- std
     physics_robot: RobotDescription | None = None  # residual kinds: the (calibrated) statics they correct
 
@@ -80,7 +80,7 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
             continue
         results, interrupted = train_runs(ds, split, robot, kind=kind, model_config=mcfg, cfg=tcfg,
                                           seeds=list(cfg.seeds), progress=progress, desc=f"{split_name}: {name}",
-                                          physics_robot=cfg.physics_robot)
+                                          physics_robot=cfg.physics_robot, workers=cfg.workers)
         per_seed: dict[int, dict] = {}
         best_seed = min(results, key=lambda sd: results[sd].best_val_mse)   # chosen on validation only
         for seed, res in results.items():
@@ -117,8 +117,10 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
 
 def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: str, model_config: dict,
                cfg: TrainConfig, seeds: list[int], progress: bool, desc: str,
-               physics_robot: RobotDescription | None = None) -> tuple[dict[int, TrainResult], bool]:
-    """One trained network per seed: all seeds in one stacked pass where the kind allows it."""
+               physics_robot: RobotDescription | None = None,
+               workers: int = 1) -> tuple[dict[int, TrainResult], bool]:
+    """One trained network per seed: the fast trainer where the kind allows it (seeds stacked, spread
+    over `workers` processes), else the eager loop seed by seed."""
     from tdcr.learning.fast_train import supported, train_seeds
 
     if supported(kind, model_config):
@@ -127,7 +129,7 @@ def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: s
             from tdcr.learning.physics_base import PhysicsBase
             targets = ds.tips - physics_tips(ds, physics_robot or robot, PhysicsBase)
         r = train_seeds(ds, split, robot, kind=kind, model_config=model_config, cfg=cfg, seeds=seeds,
-                        progress=progress, desc=f"{desc} x{len(seeds)} seeds", targets=targets)
+                        progress=progress, desc=f"{desc} x{len(seeds)} seeds", targets=targets, workers=workers)
         return dict(zip(seeds, r.results)), r.interrupted
     out: dict[int, TrainResult] = {}
     for seed in seeds:
@@ -257,19 +259,10 @@ def run_protocol(ds: TipDataset, robot: RobotDescription, cfg: ProtocolConfig | 
                  progress: bool = True, dataset_info: dict | None = None) -> dict:
     cfg = cfg or ProtocolConfig()
     t0 = time.perf_counter()
-    if cfg.workers > 1 and len(cfg.splits) > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        # spawn: a fresh interpreter per split (no forked torch thread pools); each seeds itself.
-        with ProcessPoolExecutor(max_workers=min(cfg.workers, len(cfg.splits)),
-                                 mp_context=mp.get_context("spawn")) as pool:
-            futures = {s: pool.submit(run_split, ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
-                       for s in cfg.splits}
-            per_split = {s: f.result() for s, f in futures.items()}
-    else:
-        per_split = {s: run_split(ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
-                     for s in cfg.splits}
+    # The splits run one after the other in this process; each network's seeds are spread over
+    # cfg.workers processes (fast_train), which keeps one progress display and a clean Ctrl-C.
+    per_split = {s: run_split(ds, robot, s, cfg, progress=progress, dataset_info=dataset_info)
+                 for s in cfg.splits}
     results = {"splits": per_split,
                "dataset": dataset_info or {}, "robot": robot.name, "total_length_m": robot.total_length,
                "train_config": cfg.train.to_dict(), "seed": cfg.seed, "seeds": list(cfg.seeds)}
