@@ -185,7 +185,9 @@ def _train_group(job: _Job, *, report: Callable | None = None, stop: Callable[[]
                         kb = keep_bufs[B] = np.empty((S, B, n_drop), dtype=np.float32)
                     for s in range(S):
                         drop_rngs[s].random(out=kb[s], dtype=np.float32)
-                    keep = torch.from_numpy(kb).ge(rate).to(torch.float32).mul_(1.0 / (1.0 - rate))
+                    # keep factor 1 / (1 - p) where u >= p, else 0: floor(u + 1 - p) is that indicator
+                    # for u in [0, 1), in place (a bool mask's conversion to float costs 5x more)
+                    keep = torch.from_numpy(kb).add_(1.0 - rate).floor_().mul_(1.0 / (1.0 - rate))
                 mse, total = net.forward_backward(x, lambda pred: loss(pred, y, weights), keep)
                 adam_step([flat], [grad], [exp_avg], [exp_avg_sq], [], [step_t], fused=True, amsgrad=False,
                           beta1=ADAM_BETAS[0], beta2=ADAM_BETAS[1], lr=float(cfg.lr), weight_decay=0.0,

@@ -62,9 +62,12 @@ class _Batchnorm:
     def forward(h: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor, rm: torch.Tensor,
                 rv: torch.Tensor, nbt: torch.Tensor) -> tuple[torch.Tensor, tuple]:
         n = h.shape[1]
-        var, mean = torch.var_mean(h, 1, correction=0, keepdim=True)           # biased, as BatchNorm1d
-        rstd = var.add(BN_EPS).rsqrt_()                                         # (S, 1, C)
-        xhat = (h - mean).mul_(rstd)
+        # two-pass statistics from sums (torch.var_mean over dim 1 is 10x slower at these shapes)
+        mean = h.sum(1, keepdim=True).mul_(1.0 / n)                             # (S, 1, C)
+        xc = h - mean
+        var = xc.square().sum(1, keepdim=True).mul_(1.0 / n)                    # biased, as BatchNorm1d
+        rstd = var.add(BN_EPS).rsqrt_()
+        xhat = xc.mul_(rstd)
         y = torch.addcmul(beta[:, None], xhat, gamma[:, None])
         # running statistics as torch: momentum 0.1, the unbiased batch variance
         rm.mul_(1 - BN_MOMENTUM).add_(mean[:, 0], alpha=BN_MOMENTUM)
@@ -84,8 +87,10 @@ class _Batchnorm:
 
 
 def _mask(y: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
-    """ReLU and dropout as one factor: relu(y) * keep = y * r with r = (y > 0) keep."""
-    r = (y > 0).to(y.dtype)
+    """ReLU and dropout as one factor: relu(y) * keep = y * r with r = (y > 0) keep.
+
+    (y > 0) as max(sign(y), 0): a bool -> float conversion costs 5x more at these sizes."""
+    r = y.sign().clamp_(min=0)
     return r if keep is None else r.mul_(keep)
 
 
@@ -236,7 +241,13 @@ class HandGAANet:
             extra = out_len * self.pool - length
             if extra:
                 a = torch.cat([a, a.new_full((S, B, extra, a.shape[3]), float("-inf"))], 2)
-            hp, arg = a.reshape(S, B, out_len, self.pool, -1).max(3)            # ceil-mode max-pool
+            a = a.reshape(S, B, out_len, self.pool, -1)
+            if self.pool == 2:        # max of two: a float selector (Tensor.max with indices is 6x slower)
+                a0, a1 = a[:, :, :, 0], a[:, :, :, 1]
+                hp = torch.maximum(a0, a1)
+                arg = (a0 - a1).sign_().clamp_(min=0)        # 1 where a0 wins; ties only at masked zeros
+            else:
+                hp, arg = a.max(3)                                              # ceil-mode max-pool
             saved.append((u, bn, r, arg, length))
             h = hp
         z_lat = h.reshape(S, B * self.latent_len, -1)                           # (S, B L, C) tokens
@@ -304,7 +315,11 @@ class HandGAANet:
             u, bn, r, arg, length = saved[i]
             out_len = dh.shape[2]
             c = dh.shape[3]
-            da = dh.new_zeros(S, B, out_len, self.pool, c).scatter_(3, arg.unsqueeze(3), dh.unsqueeze(3))
+            if self.pool == 2:
+                d0 = dh * arg
+                da = torch.stack([d0, dh - d0], 3)
+            else:
+                da = dh.new_zeros(S, B, out_len, self.pool, c).scatter_(3, arg.unsqueeze(3), dh.unsqueeze(3))
             da = da.reshape(S, B, out_len * self.pool, c)[:, :, :length].reshape(S, B * length, c)
             dz = _Batchnorm.backward(da.mul_(r), bn, g[f"enc{i}.g"], g[f"enc{i}.b"])
             torch.bmm(u.transpose(1, 2), dz, out=g[f"enc{i}.w"])
