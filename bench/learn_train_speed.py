@@ -11,9 +11,9 @@ alone (one seed, one process): the time a user waits for one network. Targets (i
 <= 180 s, MLP <= 30 s per network. The machine load before and after is in the record (the box is
 shared: compare figures only at similar load).
 
-`--quick` (the quick bench suite, < 60 s): the paper campaign's quick variant, 2 GAANet / 6 MLP
-epochs, 2 seeds, and the full-protocol seconds EXTRAPOLATED from the per-step time
-(`"extrapolated": true` in the record). Ends with one JSON line.
+`--quick` (the quick bench suite, < 25 s): the paper campaign's quick variant, 2 GAANet / 6 MLP
+epochs, 2 seeds in this process (no worker start-up), and the full-protocol seconds per network
+EXTRAPOLATED from the per-step time (`"extrapolated": true` in the record). Ends with one JSON line.
 """
 
 from __future__ import annotations
@@ -44,9 +44,14 @@ def _run(ds, split, robot, kind: str, epochs: int, seeds: int, workers: int) -> 
     n = len(split.train)
     steps = epochs * -(-(n - 1 if n % 28 == 1 else n) // 28)
     loop = max(x.seconds for x in r.results)
+    cpu = r.group_cpu_seconds
     return {"seeds": seeds, "workers": r.workers, "epochs": epochs, "steps_per_network": steps,
             "wall_s": round(wall, 2), "per_network_s": round(wall / seeds, 2),
             "loop_s": round(loop, 2), "ms_per_step_per_process": round(loop / steps * 1e3, 3),
+            # CPU time of the epochs loops: what the run costs on free cores (the wall time above
+            # stretches with the load of the shared box)
+            "cpu_s_per_process": [round(c, 2) for c in cpu], "cpu_s_per_network": round(sum(cpu) / seeds, 2),
+            "cpu_ms_per_step_per_process": round(max(cpu) / steps * 1e3, 3),
             "best_val_mse": [round(x.best_val_mse, 6) for x in r.results],
             "load_before": round(load0, 2), "load_after": round(os.getloadavg()[0], 2)}
 
@@ -82,19 +87,24 @@ def main() -> int:
     targets = {"gaanet": 180.0, "mlp": 30.0}
     for kind in args.kinds.split(","):
         epochs = (2 if kind == "gaanet" else 6) if args.quick else args.epochs
-        rec = _run(ds, split, robot, kind, epochs, seeds, args.workers)
+        rec = _run(ds, split, robot, kind, epochs, seeds, 1 if args.quick else args.workers)
         if args.single:
             rec["single"] = _run(ds, split, robot, kind, epochs, 1, 1)
         if args.quick:   # the paper protocol's step count at this run's per-step time (start-up not scaled)
             full = 200 * PAPER_STEPS_PER_EPOCH
             rec["full_protocol_per_network_s_extrapolated"] = round(
                 rec["ms_per_step_per_process"] * 1e-3 * full / rec["seeds"], 1)
-        headline = rec.get("full_protocol_per_network_s_extrapolated", rec["per_network_s"])
+            rec["full_protocol_cpu_s_per_network_extrapolated"] = round(
+                rec["cpu_s_per_network"] / rec["steps_per_network"] * full, 1)
+        full_run = not args.quick and epochs == 200
+        headline = rec.get("full_protocol_per_network_s_extrapolated", rec["per_network_s"] if full_run else None)
+        rec["full_protocol_per_network_s"] = headline
         rec["target_per_network_s"] = targets.get(kind)
-        rec["met"] = bool(headline <= targets.get(kind, 1e9)) if not args.quick and args.epochs == 200 else None
+        rec["met"] = bool(headline <= targets[kind]) if full_run and kind in targets else None
         out[kind] = rec
         print(f"{kind}: {rec['wall_s']:.1f} s for {seeds} seeds on {rec['workers']} processes "
-              f"({rec['per_network_s']:.1f} s per network, {epochs} epochs), load {os.getloadavg()[0]:.1f}"
+              f"({rec['per_network_s']:.1f} s per network, CPU {rec['cpu_s_per_network']:.1f} s per network, "
+              f"{epochs} epochs), load {os.getloadavg()[0]:.1f}"
               + (f"; one alone {rec['single']['wall_s']:.1f} s" if args.single else ""), file=sys.stderr)
     out["load_after"] = os.getloadavg()[0]
     print(json.dumps(out))

@@ -60,7 +60,7 @@ BENCHES = [
     Bench("live_inference.py", (), ("--samples", "500"), 600, 20),
     Bench("live_latency.py", (), ("--quick",), 900, 45),
     Bench("learn_inference.py", (), (), 300, 20),
-    Bench("learn_train_speed.py", (), ("--epochs", "2", "--seeds", "2"), 3600, 25),
+    Bench("learn_train_speed.py", ("--single",), ("--quick",), 3600, 25),
     Bench("live_physics_inference.py", (), None, 600, 0),
     Bench("learn_paper.py", (), ("--quick",), 7200, 100),
     # the main job end to end; the test suite runs it too, so the quick suite leaves it out

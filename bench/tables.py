@@ -165,6 +165,11 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
             "{learn_paper.random.gaanet.mean_pct:.2f} %, PRBM {learn_paper.random.prbm.mean_pct:.2f} % of L; leave-trials-"
             "out: MLP {learn_paper.trials.mlp.mean_pct:.2f} %, GAANet {learn_paper.trials.gaanet.mean_pct:.2f} %, PRBM "
             "{learn_paper.trials.prbm.mean_pct:.2f} %", "`python bench/learn_paper.py --quick`"),
+        Row("training time", "paper protocol (200 epochs, batch 28) per network: GAANet "
+            "{learn_train_speed.gaanet.full_protocol_per_network_s:.0f} s, MLP "
+            "{learn_train_speed.mlp.full_protocol_per_network_s:.0f} s ({learn_train_speed.gaanet.seeds} seeds on "
+            "{learn_train_speed.gaanet.workers} processes; extrapolated: {learn_train_speed.extrapolated})",
+            "`python bench/learn_train_speed.py`"),
         Row("prediction time", "GAANet {learn_inference.gaanet_predict_ms:.2f} ms, MLP "
             "{learn_inference.mlp_predict_ms:.2f} ms, PRBM {learn_inference.prbm_predict_ms:.1f} ms",
             "`python bench/learn_inference.py`"),

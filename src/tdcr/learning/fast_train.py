@@ -50,6 +50,7 @@ class StackedResult:
     interrupted: bool
     workers: int = 1               # processes the seeds were trained in
     groups: list[list[int]] = field(default_factory=list)
+    group_cpu_seconds: list[float] = field(default_factory=list)   # CPU time of each group's epochs loop
 
 
 def supported(kind: str, model_config: dict) -> bool:
@@ -128,7 +129,8 @@ def train_seeds(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: 
             module.eval()
             by_seed[seed] = TrainResult(module, norm, r["best_epoch"], r["best_val"], r["log"], out["seconds"],
                                         "cpu", out["interrupted"])
-    return StackedResult([by_seed[s] for s in seeds], interrupted, n_groups, groups)
+    return StackedResult([by_seed[s] for s in seeds], interrupted, n_groups, groups,
+                         [float(o["cpu_seconds"]) for o in outs])
 
 
 # -- one group of seeds, in this process -------------------------------------------------------------
@@ -165,7 +167,7 @@ def _train_group(job: _Job, *, report: Callable | None = None, stop: Callable[[]
     best_state: list[dict | None] = [None] * S
     logs: list[list[dict]] = [[] for _ in range(S)]
     acc_mse, acc_tot = torch.zeros(S), torch.zeros(S)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     interrupted = False
     try:
         for epoch in range(1, cfg.epochs + 1):
@@ -218,10 +220,10 @@ def _train_group(job: _Job, *, report: Callable | None = None, stop: Callable[[]
                 report(epoch, min(val), max(best_epoch))
     except KeyboardInterrupt:
         interrupted = True
-    seconds = time.perf_counter() - t0
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
     if report is not None:
         report(None, None, None)
-    return {"interrupted": interrupted, "seconds": seconds,
+    return {"interrupted": interrupted, "seconds": seconds, "cpu_seconds": cpu,
             "seeds": [{"state": best_state[s], "best_epoch": best_epoch[s], "best_val": best_val[s],
                        "log": logs[s]} for s in range(S)]}
 
