@@ -12,6 +12,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import torch
 
 from tdcr.description import load_robot
@@ -86,3 +87,27 @@ def test_ctrl_c_on_report_keeps_the_networks_trained_so_far(twin_dataset, tmp_pa
         tr = m.training
         assert 2 <= tr["epochs_run"] < 5000 and 1 <= tr["best_epoch"] <= tr["epochs_run"]
     assert not (out / "report.md").exists()         # no report from half a protocol
+
+
+@pytest.mark.slow   # two spawned processes that import torch: 25-35 s on the loaded 2-core box
+def test_eager_kinds_spread_their_seeds_over_workers_with_the_same_result(twin_dataset):
+    """The hysteresis GAANet (no fast step) trains seed by seed in two worker processes, each seed
+    exactly as train_model in this process (the eager loop is deterministic for a seed)."""
+    from tdcr.learning.protocol import train_runs
+    from tdcr.learning.train import train_model
+
+    ds, _ = twin_dataset
+    robot = load_robot()
+    split = make_split(ds, "random", seed=0)
+    config = GAANetConfig(history=4, channels=(16, 32), d_k=16).to_dict()   # small: the worker path is the point
+    cfg = TrainConfig(epochs=1)
+    results, interrupted = train_runs(ds, split, robot, kind="gaanet-hysteresis", model_config=config, cfg=cfg,
+                                      seeds=[0, 1], progress=False, desc="t", workers=2)
+    assert not interrupted and sorted(results) == [0, 1]
+    ref = train_model(ds, split, robot, kind="gaanet-hysteresis", model_config=config,
+                      cfg=TrainConfig(epochs=1, seed=1), progress=False)
+    got = results[1]
+    assert got.best_epoch == ref.best_epoch and got.history_period == ref.history_period
+    assert got.best_val_mse == ref.best_val_mse
+    for k, v in ref.module.state_dict().items():
+        assert torch.equal(got.module.state_dict()[k], v), k

@@ -245,6 +245,70 @@ def _bar(progress: bool, epochs: int, label: str) -> Callable | None:
     return report
 
 
+# -- kinds the fast step does not cover: the eager loop, seeds spread over worker processes ---------
+@dataclass
+class _EagerJob:
+    ds: TipDataset
+    split: Split
+    robot: RobotDescription
+    kind: str
+    model_config: dict
+    cfg: TrainConfig
+    seeds: list[int]
+
+
+def _train_eager(job: _EagerJob, *, report: Callable | None = None, stop: Callable[[], bool] | None = None) -> dict:
+    """train.train_model for each seed of the group in turn (stops at the first interrupted one)."""
+    from dataclasses import replace
+
+    from tdcr.learning.train import train_model
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    seeds_out, interrupted = [], False
+    for i, seed in enumerate(job.seeds):
+        def hook(epoch, val, best, i=i):
+            if report is not None:
+                report(i * job.cfg.epochs + epoch, val, best)
+        r = train_model(job.ds, job.split, job.robot, kind=job.kind, model_config=job.model_config,
+                        cfg=replace(job.cfg, seed=seed), progress=False, report=hook, stop=stop)
+        seeds_out.append({"seed": seed, "state": {k: v.detach().clone() for k, v in r.module.state_dict().items()},
+                          "best_epoch": r.best_epoch, "best_val": r.best_val_mse, "log": r.history,
+                          "seconds": r.seconds, "normaliser": r.normaliser.to_dict(),
+                          "history_period": r.history_period, "interrupted": r.interrupted})
+        if r.interrupted:
+            interrupted = True
+            break
+    if report is not None:
+        report(None, None, None)
+    return {"interrupted": interrupted, "seconds": time.perf_counter() - t0,
+            "cpu_seconds": time.process_time() - c0, "seeds": seeds_out}
+
+
+def train_eager_seeds(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: str, model_config: dict,
+                      cfg: TrainConfig, seeds: list[int], workers: int, progress: bool = True,
+                      desc: str | None = None) -> tuple[dict[int, TrainResult], bool]:
+    """The eager loop (train.train_model) for kinds fast_train does not cover, one seed after the other in
+    each of `workers` processes. Returns the seeds trained (all, unless interrupted) and whether it was."""
+    from tdcr.learning.artifact import build_module
+
+    n_groups = max(1, min(int(workers), len(seeds)))
+    groups = [[int(v) for v in g] for g in np.array_split(np.array(seeds), n_groups)]
+    jobs = [_EagerJob(ds, split, robot, kind, model_config, cfg, g) for g in groups]
+    outs = _train_parallel(jobs, progress, cfg.epochs * len(groups[0]), desc or f"train {kind} x{len(seeds)} seeds")
+    results: dict[int, TrainResult] = {}
+    interrupted = False
+    for out in outs:
+        interrupted |= out["interrupted"]
+        for r in out["seeds"]:
+            module = build_module(kind, model_config)
+            module.load_state_dict({k: torch.as_tensor(v) for k, v in r["state"].items()})
+            module.eval()
+            results[r["seed"]] = TrainResult(module, Normaliser.from_dict(r["normaliser"]), r["best_epoch"],
+                                             r["best_val"], r["log"], r["seconds"], "cpu", r["interrupted"],
+                                             r["history_period"])
+    return {s: results[s] for s in seeds if s in results}, interrupted
+
+
 # -- several groups, one process each ----------------------------------------------------------------
 _STOP = False
 
@@ -254,7 +318,7 @@ def _on_sigint(signum, frame) -> None:
     _STOP = True
 
 
-def _worker(job: _Job, gid: int, queue) -> None:
+def _worker(job: _Job | _EagerJob, gid: int, queue) -> None:
     """A worker process: Ctrl-C (its own or forwarded by the parent) stops after the current step."""
     signal.signal(signal.SIGINT, _on_sigint)
 
@@ -263,7 +327,8 @@ def _worker(job: _Job, gid: int, queue) -> None:
             queue.put(("epoch", gid, epoch, val))
 
     try:
-        out = _train_group(job, report=report, stop=lambda: _STOP)
+        train = _train_eager if isinstance(job, _EagerJob) else _train_group
+        out = train(job, report=report, stop=lambda: _STOP)
         for r in out["seeds"]:        # numpy, not torch: a torch tensor crosses as a shared-memory handle
             if r["state"] is not None:  # that dies with this process
                 r["state"] = {k: v.numpy() for k, v in r["state"].items()}
@@ -272,7 +337,8 @@ def _worker(job: _Job, gid: int, queue) -> None:
         queue.put(("error", gid, f"{type(err).__name__}: {err}"))
 
 
-def _train_parallel(jobs: list[_Job], progress: bool, epochs: int, label: str) -> list[dict]:
+def _train_parallel(jobs: list, progress: bool, epochs: int, label: str) -> list[dict]:
+    """Each job in a spawned process; `epochs` is the progress bar's total (epochs per process)."""
     import multiprocessing as mp
     import queue as queue_mod
 

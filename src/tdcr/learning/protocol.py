@@ -131,6 +131,10 @@ def train_runs(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: s
         r = train_seeds(ds, split, robot, kind=kind, model_config=model_config, cfg=cfg, seeds=seeds,
                         progress=progress, desc=f"{desc} x{len(seeds)} seeds", targets=targets, workers=workers)
         return dict(zip(seeds, r.results)), r.interrupted
+    if workers > 1 and len(seeds) > 1:
+        from tdcr.learning.fast_train import train_eager_seeds
+        return train_eager_seeds(ds, split, robot, kind=kind, model_config=model_config, cfg=cfg, seeds=seeds,
+                                 workers=workers, progress=progress, desc=f"{desc} x{len(seeds)} seeds")
     out: dict[int, TrainResult] = {}
     for seed in seeds:
         res = train_model(ds, split, robot, kind=kind, model_config=model_config,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -85,8 +86,13 @@ def _mse(module: nn.Module, x: torch.Tensor, p: torch.Tensor | None, y: torch.Te
 
 
 def train_model(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: str, model_config: dict,
-                cfg: TrainConfig | None = None, progress: bool = True, desc: str | None = None) -> TrainResult:
-    """Train one network on split.train, select on split.val; returns the best-validation weights."""
+                cfg: TrainConfig | None = None, progress: bool = True, desc: str | None = None,
+                report: Callable[[int, float, int], None] | None = None,
+                stop: Callable[[], bool] | None = None) -> TrainResult:
+    """Train one network on split.train, select on split.val; returns the best-validation weights.
+
+    `report(epoch, val_mse, best_epoch)` after each epoch; `stop()` polled every step (a worker
+    process's interrupt flag): True stops as Ctrl-C does."""
     cfg = cfg or TrainConfig()
     if len(split.train) < 2 or len(split.val) < 1:
         raise ModelError(f"training needs >= 2 training and >= 1 validation samples, got "
@@ -122,7 +128,8 @@ def train_model(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: 
     t0 = time.perf_counter()
     interrupted = False
     try:
-        _epochs(epochs, module, n, n_use, gen, device, cfg, xt, pt, yt, xv, pv, yv, loss_fn, opt, log, best, bar)
+        _epochs(epochs, module, n, n_use, gen, device, cfg, xt, pt, yt, xv, pv, yv, loss_fn, opt, log, best, bar,
+                report, stop)
     except KeyboardInterrupt:
         interrupted = True
     if best[1] < 0:
@@ -135,13 +142,16 @@ def train_model(ds: TipDataset, split: Split, robot: RobotDescription, *, kind: 
     return TrainResult(module, norm, best[1], best[0], log, seconds, str(device), interrupted, period)
 
 
-def _epochs(epochs, module, n, n_use, gen, device, cfg, xt, pt, yt, xv, pv, yv, loss_fn, opt, log, best, bar) -> None:
+def _epochs(epochs, module, n, n_use, gen, device, cfg, xt, pt, yt, xv, pv, yv, loss_fn, opt, log, best, bar,
+            report=None, stop=None) -> None:
     """The epoch loop; `best` is [val_mse, epoch, state_dict], updated in place (kept on Ctrl-C)."""
     for epoch in epochs:
         module.train()
         perm = torch.randperm(n, generator=gen)[:n_use].to(device)
         tot_loss = tot_mse = 0.0
         for a in range(0, n_use, cfg.batch_size):
+            if stop is not None and stop():
+                raise KeyboardInterrupt
             b = perm[a:a + cfg.batch_size]
             pred = module(xt[b], None if pt is None else pt[b])
             loss, mse = loss_fn(pred, yt[b])
@@ -159,3 +169,5 @@ def _epochs(epochs, module, n, n_use, gen, device, cfg, xt, pt, yt, xv, pv, yv, 
             best[:] = [val_mse, epoch, copy.deepcopy(module.state_dict())]
         if bar is not None:
             bar.set_postfix(train=f"{train_mse:.2e}", val=f"{val_mse:.2e}", best=best[1])
+        if report is not None:
+            report(epoch, val_mse, best[1])
