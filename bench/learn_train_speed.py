@@ -46,6 +46,7 @@ def _run(ds, split, robot, kind: str, epochs: int, seeds: int, workers: int) -> 
     loop = max(x.seconds for x in r.results)
     cpu = r.group_cpu_seconds
     return {"seeds": seeds, "workers": r.workers, "epochs": epochs, "steps_per_network": steps,
+            "interrupted": r.interrupted,
             "wall_s": round(wall, 2), "per_network_s": round(wall / seeds, 2),
             "loop_s": round(loop, 2), "ms_per_step_per_process": round(loop / steps * 1e3, 3),
             # CPU time of the epochs loops: what the run costs on free cores (the wall time above
@@ -88,7 +89,7 @@ def main() -> int:
     for kind in args.kinds.split(","):
         epochs = (2 if kind == "gaanet" else 6) if args.quick else args.epochs
         rec = _run(ds, split, robot, kind, epochs, seeds, 1 if args.quick else args.workers)
-        if args.single:
+        if args.single and not rec["interrupted"]:
             rec["single"] = _run(ds, split, robot, kind, epochs, 1, 1)
         if args.quick:   # the paper protocol's step count at this run's per-step time (start-up not scaled)
             full = 200 * PAPER_STEPS_PER_EPOCH
@@ -96,7 +97,7 @@ def main() -> int:
                 rec["ms_per_step_per_process"] * 1e-3 * full / rec["seeds"], 1)
             rec["full_protocol_cpu_s_per_network_extrapolated"] = round(
                 rec["cpu_s_per_network"] / rec["steps_per_network"] * full, 1)
-        full_run = not args.quick and epochs == 200
+        full_run = not args.quick and epochs == 200 and not rec["interrupted"]
         headline = rec.get("full_protocol_per_network_s_extrapolated", rec["per_network_s"] if full_run else None)
         rec["full_protocol_per_network_s"] = headline
         rec["target_per_network_s"] = targets.get(kind)
@@ -105,7 +106,10 @@ def main() -> int:
         print(f"{kind}: {rec['wall_s']:.1f} s for {seeds} seeds on {rec['workers']} processes "
               f"({rec['per_network_s']:.1f} s per network, CPU {rec['cpu_s_per_network']:.1f} s per network, "
               f"{epochs} epochs), load {os.getloadavg()[0]:.1f}"
-              + (f"; one alone {rec['single']['wall_s']:.1f} s" if args.single else ""), file=sys.stderr)
+              + (f"; one alone {rec['single']['wall_s']:.1f} s" if "single" in rec else ""), file=sys.stderr)
+        if rec["interrupted"] or rec.get("single", {}).get("interrupted"):
+            out["interrupted"] = True     # Ctrl-C: the figures so far, no further runs
+            break
     out["load_after"] = os.getloadavg()[0]
     print(json.dumps(out))
     return 0
