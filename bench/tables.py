@@ -168,8 +168,9 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
         Row("training time", "paper protocol (200 epochs, batch 28) per network: GAANet "
             "{learn_train_speed.gaanet.full_protocol_per_network_s:.0f} s, MLP "
             "{learn_train_speed.mlp.full_protocol_per_network_s:.0f} s ({learn_train_speed.gaanet.seeds} seeds on "
-            "{learn_train_speed.gaanet.workers} processes; extrapolated: {learn_train_speed.extrapolated})",
-            "`python bench/learn_train_speed.py`"),
+            "{learn_train_speed.gaanet.workers} processes; extrapolated: {learn_train_speed.extrapolated}); one "
+            "network alone: GAANet {learn_train_speed.gaanet.single.wall_s:.0f} s, MLP "
+            "{learn_train_speed.mlp.single.wall_s:.0f} s", "`python bench/learn_train_speed.py --single`"),
         Row("prediction time", "GAANet {learn_inference.gaanet_predict_ms:.2f} ms, MLP "
             "{learn_inference.mlp_predict_ms:.2f} ms, PRBM {learn_inference.prbm_predict_ms:.1f} ms",
             "`python bench/learn_inference.py`"),
