@@ -390,7 +390,7 @@ def _train_parallel(jobs: list, progress: bool, epochs: int, label: str) -> list
                 epoch_of[msg[1]] = msg[2]
                 if bar is not None:
                     bar.update(min(epoch_of) - bar.n)
-                    bar.set_postfix(epochs="/".join(map(str, epoch_of)), val=f"{msg[3]:.2e}")
+                    bar.set_postfix(per_process=",".join(map(str, epoch_of)), val=f"{msg[3]:.2e}")
             elif msg[0] == "done":
                 done[msg[1]] = msg[2]
             else:
