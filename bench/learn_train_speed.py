@@ -83,7 +83,7 @@ def main() -> int:
     split = make_split(ds, "random", seed=0)
     seeds = 2 if args.quick else args.seeds
     out: dict = {"bench": "learn_train_speed", "quick": args.quick, "extrapolated": args.quick,
-                 "batch_size": 28, "lr": 1e-4, "train_samples": int(len(split.train)),
+                 "batch_size": 28, "lr": 1e-4, "train_samples": len(split.train),
                  "cpus": os.cpu_count(), "load_before": os.getloadavg()[0]}
     targets = {"gaanet": 180.0, "mlp": 30.0}
     for kind in args.kinds.split(","):

@@ -101,7 +101,7 @@ def test_hand_step_is_autograd_on_the_eager_module(kind, cfg):
         keep = None
         if n_drop:
             keep = (torch.rand(2, 28, n_drop, generator=gen) >= cfg.dropout).float() / (1 - cfg.dropout)
-        mse, total = net.forward_backward(x, lambda pred: loss(pred, y, w), keep)
+        mse, total = net.forward_backward(x, lambda pred, y=y: loss(pred, y, w), keep)
         grads = net.to_stacked("g")
         opt.step()
         for s in range(2):

@@ -8,6 +8,7 @@ import os
 import sys
 from pathlib import Path
 
+
 def _kind_choices() -> tuple[str, ...]:
     from tdcr.learning.kinds import kind_names
     return kind_names()

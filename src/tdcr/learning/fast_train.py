@@ -165,7 +165,7 @@ def _epochs_loop(job: _Job, report: Callable | None, stop: Callable[[], bool] | 
     flat, grad = net.fp.flat.detach(), net.fp.grad
     exp_avg, exp_avg_sq = torch.zeros_like(flat), torch.zeros_like(flat)
     step_t = torch.tensor(0.0)
-    from torch.optim.adam import adam as adam_step   # torch's functional Adam (what Adam.step calls)
+    from torch.optim.adam import adam as adam_step  # torch's functional Adam (what Adam.step calls)
 
     weights = torch.tensor([list(cfg.penalty.w)] * S, dtype=torch.float32)
     gens = [torch.Generator().manual_seed(s) for s in job.seeds]          # batches: as train_model
@@ -203,7 +203,7 @@ def _epochs_loop(job: _Job, report: Callable | None, stop: Callable[[], bool] | 
                     # keep factor 1 / (1 - p) where u >= p, else 0: floor(u + 1 - p) is that indicator
                     # for u in [0, 1), in place (a bool mask's conversion to float costs 5x more)
                     keep = torch.from_numpy(kb).add_(1.0 - rate).floor_().mul_(1.0 / (1.0 - rate))
-                mse, total = net.forward_backward(x, lambda pred: loss(pred, y, weights), keep)
+                mse, total = net.forward_backward(x, lambda pred, y=y, w=weights: loss(pred, y, w), keep)
                 adam_step([flat], [grad], [exp_avg], [exp_avg_sq], [], [step_t], fused=True, amsgrad=False,
                           beta1=ADAM_BETAS[0], beta2=ADAM_BETAS[1], lr=float(cfg.lr), weight_decay=0.0,
                           eps=ADAM_EPS, maximize=False)
