@@ -44,3 +44,20 @@ def test_report_records_its_provenance(twin_dataset, tmp_path):
     mlp = res["splits"]["random"]["models"]["mlp"]
     assert mlp["across_seeds"]["n_seeds"] == 3 and set(mlp["seeds"]) == {"0", "1", "2"}
     assert mlp["across_seeds"]["std_mm"] >= 0
+
+
+def test_reuse_evaluates_every_kept_seed(twin_dataset, tmp_path):
+    """`tdcr report --reuse` gives the same figures as the run that trained the artefacts, across seeds too."""
+    from tdcr.learning.protocol import ProtocolConfig, run_protocol
+    from tdcr.learning.train import TrainConfig
+
+    ds, _ = twin_dataset
+    robot = load_robot()
+    cfg = ProtocolConfig(splits=("random",), runs=("mlp",), prbm=False, seeds=(0, 1, 2),
+                         train=TrainConfig(epochs=1), artefact_dir=tmp_path)
+    first = run_protocol(ds, robot, cfg, progress=False)["splits"]["random"]["models"]["mlp"]
+    again = run_protocol(ds, robot, ProtocolConfig(**{**cfg.__dict__, "reuse": True}),
+                         progress=False)["splits"]["random"]["models"]["mlp"]
+    assert again["metrics"]["all"]["overall"]["mean_mm"] == pytest.approx(first["metrics"]["all"]["overall"]["mean_mm"])
+    assert again["across_seeds"]["n_seeds"] == 3
+    assert again["across_seeds"]["mean_mm"] == pytest.approx(first["across_seeds"]["mean_mm"])

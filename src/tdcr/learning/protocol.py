@@ -83,7 +83,8 @@ def run_split(ds: TipDataset, robot: RobotDescription, split_name: str, cfg: Pro
         tcfg = TrainConfig(**{**cfg.train.__dict__, "constraints": constraints})
         path = (cfg.artefact_dir or Path("/tmp")) / split_name / f"{name}.pt"
         if cfg.reuse and path.is_file():
-            out["models"][name], out["predictions"][name] = _reuse(path, ds, split, test, robot, split_name)
+            out["models"][name], out["predictions"][name] = _reuse(path, ds, split, test, robot, split_name,
+                                                                   tuple(cfg.seeds))
             continue
         results, interrupted = train_runs(ds, split, robot, kind=kind, model_config=mcfg, cfg=tcfg,
                                           seeds=list(cfg.seeds), progress=progress, desc=f"{split_name}: {name}",
@@ -247,21 +248,35 @@ def across_seeds(metrics: list[dict]) -> dict:
 
 
 def _reuse(path: Path, ds: TipDataset, split: Split, test: TipDataset, robot: RobotDescription,
-           split_name: str) -> tuple[dict, np.ndarray]:
-    """Metrics of an artefact trained earlier (same split and seed, checked), without re-training."""
+           split_name: str, seeds: tuple[int, ...] = ()) -> tuple[dict, np.ndarray]:
+    """Metrics of artefacts trained earlier (same split, checked), without re-training: the best seed's
+    (`path`) and, where they were kept beside it, the other seeds' for the across-seed figures."""
     from tdcr.errors import ModelError
 
-    model = load_model(path, robot=robot)
+    def load(p: Path):
+        model = load_model(p, robot=robot)
+        tr = model.training
+        if tr.get("split", {}).get("name") != split_name or tr["split"].get("test", {}).get("samples") != len(split.test):
+            raise ModelError(f"{p} was trained on another split ({tr.get('split')}); remove it or drop --reuse")
+        return model
+
+    model = load(path)
     tr = model.training
-    if tr.get("split", {}).get("name") != split_name or tr["split"].get("test", {}).get("samples") != len(split.test):
-        raise ModelError(f"{path} was trained on another split ({tr.get('split')}); remove it or drop --reuse")
-    pred = model.predict(test.tensions, past=_past(ds, split, model.history, model.history_stride))
+    pred = _predict_by_trial(model, ds, split)
     t_pred = time_per_prediction(lambda x: model.predict(x, past=_past_one(x, model.history)), test.tensions[:1])
     entry = {"kind": model.kind, "constraints": bool(tr["config"]["constraints"]),
              "attention": bool(model.config.get("attention", False)), "metrics": summarise(pred, test, robot),
              "train_seconds": tr["seconds"], "epochs": tr["epochs_run"], "best_epoch": tr["best_epoch"],
              "seconds_per_prediction": t_pred, "parameters": int(model.module.n_parameters()),
-             "artefact": str(path)}
+             "artefact": str(path), "seed": tr["config"].get("seed")}
+    per_seed = {str(entry["seed"]): entry["metrics"]}
+    for sd in seeds:
+        other = path.with_name(f"{path.stem}-seed{sd}.pt")
+        if str(sd) not in per_seed and other.is_file():
+            m = load(other)
+            per_seed[str(sd)] = summarise(_predict_by_trial(m, ds, split), test, robot)
+    entry["seeds"] = {sd: _headline(m) for sd, m in per_seed.items()}
+    entry["across_seeds"] = across_seeds(list(per_seed.values()))
     return entry, pred
 
 
