@@ -27,3 +27,19 @@ def run_at_fixed_rate(period: float, body: Callable[[], None], stop: threading.E
             deadline = time.monotonic()
         elif delay > 0:
             stop.wait(delay)
+
+
+def raise_thread_priority(priority: int) -> str:
+    """Run the calling thread under SCHED_FIFO at `priority` (1-99), as a control loop on a robot PC does
+    (ros2_control's realtime threads: SCHED_FIFO 50), so other processes on the machine do not delay its
+    deadline; what it gives up on is said in the returned text (no CAP_SYS_NICE / RLIMIT_RTPRIO, not
+    Linux). Only this thread: it sleeps most of its period, and the kernel's RT throttling bounds it."""
+    import os
+
+    if not hasattr(os, "sched_setscheduler") or priority <= 0:
+        return "normal priority (no SCHED_FIFO here)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: the calling thread
+    except (PermissionError, OSError) as err:
+        return f"normal priority (SCHED_FIFO {priority} refused: {err.strerror or err})"
+    return f"SCHED_FIFO {priority}"

@@ -1,9 +1,15 @@
 """The control period of the drives: RPDOs and SYNC out, TPDOs in, liveness checks, the snapshot out.
 
 Each period the cycle thread sends one RPDO1 per drive (controlword, target position, target torque),
-then SYNC; the drives answer with TPDO1 (statusword, position, current) and TPDO2 (velocity, error
-code, mode display), which canopen's PDO callbacks hand to `on_tpdo1` / `on_tpdo2` here. Then every
-drive's liveness and travel go to the safety supervisor and the snapshot to `on_cycle`.
+then SYNC, and returns: it does not wait for the answers. The drives answer with TPDO1 (statusword,
+position, current) and TPDO2 (velocity, error code, mode display), which canopen's PDO callbacks hand
+to `on_tpdo1` / `on_tpdo2` here; the TPDO that completes the cycle's answers finishes the cycle on the
+receive thread (every drive's liveness and travel to the safety supervisor, the snapshot stamped with
+the cycle's SYNC to `on_cycle`). A cycle whose answers are still incomplete at the next SYNC is
+finished there, with what has arrived. Pipelined so, the period never waits on the round trip: in the
+separate layout that trip crosses three processes (driver -> hub -> emulated drives -> hub -> driver)
+and, on an idle VM, each hop can wait for a sleeping CPU (docs/can.md, "Separate layout on an idle
+machine").
 """
 
 from __future__ import annotations
@@ -23,11 +29,14 @@ from tdcr.can.link import DriveLink
 from tdcr.can.pdo import PdoLayout
 from tdcr.can.safety import SafetySupervisor
 from tdcr.interfaces import DriveState
-from tdcr.rate import run_at_fixed_rate
+from tdcr.rate import raise_thread_priority, run_at_fixed_rate
 
 log = logging.getLogger(__name__)
 
-TPDO_WAIT = 0.6                # of a period: how long a cycle waits for the TPDOs of its SYNC
+# SCHED_FIFO priority of the cycle thread (ros2_control's default for its realtime loop is 50): a period
+# of 8 ms must not wait behind other processes of a loaded host. Refused without CAP_SYS_NICE: then the
+# thread runs at normal priority (said in `priority` and the log).
+CYCLE_PRIORITY = 50
 
 
 class SyncCycle:
@@ -49,8 +58,11 @@ class SyncCycle:
         self._displacement = displacement
         self._snapshot = snapshot
         self._on_cycle = on_cycle
-        self._answers = threading.Condition()      # TPDOs received since this cycle's SYNC
+        self._answers = threading.Lock()           # TPDOs received since the newest SYNC, and its stamp
         self._answer_count = 0
+        self._expected = 0
+        self._pending: float | None = None         # stamp (SYNC time) of the cycle not finished yet
+        self._finishing = threading.Lock()          # one cycle finished at a time, in order
         self._cycle_done = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -59,6 +71,7 @@ class SyncCycle:
         self.intervals: deque[float] = deque(maxlen=1000)
         self._last_start = 0.0
         self._t_sync = 0.0
+        self.priority = "not started"
 
     # -- TPDOs (canopen's receive thread) -------------------------------------------------------
     def on_tpdo1(self, pdo, link: DriveLink) -> None:
@@ -73,7 +86,15 @@ class SyncCycle:
     def _answered(self) -> None:
         with self._answers:
             self._answer_count += 1
-            self._answers.notify()
+            complete = self._pending is not None and self._answer_count >= self._expected
+            stamp, self._pending = (self._pending, None) if complete else (None, self._pending)
+        if stamp is not None:
+            self._finish(stamp)
+
+    def _take_pending(self) -> float | None:
+        with self._answers:
+            stamp, self._pending = self._pending, None
+        return stamp
 
     # -- sending ----------------------------------------------------------------------------------
     def send(self, cob: int, data: bytes) -> None:
@@ -112,6 +133,8 @@ class SyncCycle:
             self._thread.join(timeout=2.0)
 
     def _run(self) -> None:
+        self.priority = raise_thread_priority(CYCLE_PRIORITY)
+        log.info("SYNC cycle thread: %s", self.priority)
         run_at_fixed_rate(self.period, self._guarded_cycle, self._stop, on_late=self._overrun)
 
     def _overrun(self) -> None:
@@ -131,10 +154,11 @@ class SyncCycle:
         self._last_start = start
         for link in self.links:             # did each drive answer the previous SYNC (by now)?
             link.sync_misses = link.sync_misses + 1 if self._t_sync and link.t_tpdo < self._t_sync else 0
+        late = self._take_pending()         # the previous cycle's answers are incomplete: finish it now
+        if late is not None:
+            self._finish(late)
         with self._lock:
             frames = self.rpdo_frames()
-        with self._answers:
-            self._answer_count = 0
         for cob, data in frames:
             self.send(cob, data)
         self._t_sync = time.monotonic()
@@ -142,14 +166,23 @@ class SyncCycle:
         # objects when the SYNC is received, and this host produces the SYNC, so it knows the time
         # without a model (no SYNC counter byte needed: one producer, one cycle in flight).
         stamp = time.time()
+        with self._answers:                 # counted from the SYNC on (the drives answer SYNC, not RPDOs)
+            self._answer_count = 0
+            self._expected = 2 * len(self.links)      # TPDO1 + TPDO2 of every drive
+            self._pending = stamp
         self.send(cia402.COB_SYNC, b"")
-        expected = 2 * len(self.links)      # TPDO1 + TPDO2 of every drive
-        with self._answers:
-            self._answers.wait_for(lambda: self._answer_count >= expected, timeout=TPDO_WAIT * self.period)
-        self._check_drives()
-        self.cycles += 1
-        if self._on_cycle is not None:
-            self._on_cycle(stamp, self._snapshot())
+
+    def _finish(self, stamp: float) -> None:
+        """The cycle of the SYNC at `stamp` is answered (or the next SYNC is due): check, publish, notify."""
+        with self._finishing:
+            try:
+                self._check_drives()
+                self.cycles += 1
+                if self._on_cycle is not None:
+                    self._on_cycle(stamp, self._snapshot())
+            except Exception as err:  # noqa: BLE001 - on the receive thread too: trip, never kill the thread
+                log.exception("motor cycle failed")
+                self.supervisor.trip("cycle-error", f"motor cycle failed: {type(err).__name__}: {err}")
         with self._cycle_done:
             self._cycle_done.notify_all()
 
