@@ -123,6 +123,9 @@ def main() -> int:
     ap.add_argument("--queue-depth", type=int, default=50000, help="the recorder's reader history depth")
     ap.add_argument("--publisher-depth", type=int, default=0,
                     help="history depth of the publishers (default: the contract's SENSOR_QOS, 1000)")
+    ap.add_argument("--stall-recorder", type=float, default=0.0,
+                    help="stop the recorder process (SIGSTOP) for this many seconds in the middle of the run, "
+                         "then continue it (SIGCONT): a starved recorder, on purpose")
     ap.add_argument("--role", choices=["publisher", "bare"], default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.role == "publisher":
@@ -152,6 +155,12 @@ def main() -> int:
     time.sleep(3.0)                      # the publisher's discovery pause: measure from here
     c_rec0, c_bare0, w0 = cpu_seconds(rec.pid), cpu_seconds(bare.pid), time.monotonic()
     print(f"recording {args.seconds:.0f} s into {out / 'bench'} ...", flush=True)
+    if args.stall_recorder > 0:
+        time.sleep(max(0.0, (args.seconds - args.stall_recorder) / 2))
+        print(f"recorder stopped (SIGSTOP) for {args.stall_recorder:.1f} s", flush=True)
+        rec.send_signal(signal.SIGSTOP)
+        time.sleep(args.stall_recorder)
+        rec.send_signal(signal.SIGCONT)
     pub_out, _ = pub.communicate(timeout=args.seconds + 120)
     wall = time.monotonic() - w0
     c_rec, c_bare = cpu_seconds(rec.pid) - c_rec0, cpu_seconds(bare.pid) - c_bare0
@@ -187,7 +196,7 @@ def main() -> int:
     size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
     minutes = args.seconds / 60.0
     fig = {
-        "seconds": args.seconds, "queue_depth": args.queue_depth, "publisher_depth": args.publisher_depth or 1000, "load_average_1min": os.getloadavg()[0],
+        "seconds": args.seconds, "stall_recorder_s": args.stall_recorder, "queue_depth": args.queue_depth, "publisher_depth": args.publisher_depth or 1000, "load_average_1min": os.getloadavg()[0],
         "published": sent, "recorded": {k: topics.get(k, ("", 0))[1] for k in sent},
         "lost_messages": sum(max(0, v) for v in lost.values()),
         "recorder_reported_lost": report["lost_messages"], "recorder_losses": report.get("losses"),

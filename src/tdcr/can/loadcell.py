@@ -26,6 +26,7 @@ from tdcr.description import RobotDescription
 from tdcr.errors import ConfigError
 from tdcr.health import RateMeter
 from tdcr.interfaces import Health, TensionSample
+from tdcr.rate import raise_thread_priority
 from tdcr.timebase import CounterClock
 
 STATUS_OVER_RANGE = 0x01
@@ -133,6 +134,9 @@ class LoadCellReader(can.Listener):
         self._loss_time = 0.0
         self._tare_lock = threading.Lock()
         self._tare_buf: list[np.ndarray] | None = None
+        self.rx_priority_wanted = 0  # SCHED_FIFO for the python-can receive thread (the node sets RX_PRIORITY)
+        self.rx_priority = "normal"
+        self._rx_thread = 0
         self._tare_want = 0
         self._tare_done = threading.Event()
 
@@ -147,6 +151,10 @@ class LoadCellReader(can.Listener):
         self.last_dropped = f"0x{msg.arbitration_id:03X} [{msg.dlc}] {bytes(msg.data).hex()}: {why}"
 
     def on_message_received(self, msg: can.Message) -> None:
+        if self.rx_priority_wanted and self._rx_thread != threading.get_ident():
+            # the receive thread publishes the samples: SCHED_FIFO (tdcr.rate), taken on its first frame
+            self._rx_thread = threading.get_ident()
+            self.rx_priority = raise_thread_priority(self.rx_priority_wanted)
         self.feed(msg)
 
     def feed(self, msg: can.Message) -> TensionSample | None:
@@ -259,7 +267,8 @@ class LoadCellReader(can.Listener):
                   "over_range_samples": str(self.over_range), "adc_fault_samples": str(self.adc_faults),
                   "frames_dropped": str(dropped), "frames_other_devices": str(self.foreign),
                   **{f"dropped_{k}": str(v) for k, v in sorted(self.dropped.items())},
-                  "tare_n": " ".join(f"{v:.3f}" for v in self.tare_offset), **self.clock.state()}
+                  "tare_n": " ".join(f"{v:.3f}" for v in self.tare_offset), **self.clock.state(),
+                  "receive_priority": self.rx_priority}
         if self.last_dropped:
             values["last_dropped"] = self.last_dropped
         if self.last is not None:

@@ -27,6 +27,8 @@ from tdcr.rig import load_rig
 class LoadCellNode(Node):
     """Thin: LoadCellReader decodes and checks; samples are published from the CAN receive thread."""
 
+    RX_PRIORITY = 48
+
     def __init__(self, **node_kwargs) -> None:
         super().__init__("tdcr_loadcell", **node_kwargs)
         self.robot = robot = load_robot(declare(self, "robot", "") or None)
@@ -37,6 +39,9 @@ class LoadCellNode(Node):
         self.names = robot.tendon_names
         self.pub = self.create_publisher(JointState, t.tension, SENSOR_QOS)
         self.reader = LoadCellReader(robot, on_sample=self._publish)
+        # the receive thread decodes and publishes every sample: SCHED_FIFO just below the drives' cycle
+        # and receive threads (tdcr.can.sync_cycle.CYCLE_PRIORITY), where allowed
+        self.reader.rx_priority_wanted = self.RX_PRIORITY
         self.sample_hooks: list = []      # in-process consumers (sim_rig: the driver's over-tension watch)
         self._last_level = 0
         self.diagnostics = DiagnosticsPublisher(self, self.reader.health, topic=t.diagnostics, hardware_id="daq")
