@@ -34,7 +34,7 @@ def publisher(seconds: float, depth: int = 0) -> None:
 
     from tdcr.description import load_robot
     from tdcr.interfaces import TipPair
-    from tdcr.nodes.common import SENSOR_QOS, joint_state, tips_to_pose_array
+    from tdcr.nodes.common import SENSOR_PUB_QOS, joint_state, tips_to_pose_array
     from sensor_msgs.msg import JointState
     from geometry_msgs.msg import PoseArray as PA
     import numpy as np
@@ -45,9 +45,9 @@ def publisher(seconds: float, depth: int = 0) -> None:
     t = robot.topics
     from rclpy.qos import QoSProfile
 
-    qos = SENSOR_QOS if not depth else QoSProfile(history=SENSOR_QOS.history, depth=depth,
-                                                  reliability=SENSOR_QOS.reliability,
-                                                  durability=SENSOR_QOS.durability)
+    qos = SENSOR_PUB_QOS if not depth else QoSProfile(history=SENSOR_PUB_QOS.history, depth=depth,
+                                                      reliability=SENSOR_PUB_QOS.reliability,
+                                                      durability=SENSOR_PUB_QOS.durability)
     pubs = {name: node.create_publisher(typ, name, qos)
             for name, typ in [(t.tension, JointState), (t.motor_state, JointState), (t.mocap_tips, PA)]}
     time.sleep(3.0)   # discovery
@@ -122,7 +122,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--queue-depth", type=int, default=50000, help="the recorder's reader history depth")
     ap.add_argument("--publisher-depth", type=int, default=0,
-                    help="history depth of the publishers (default: the contract's SENSOR_QOS, 1000)")
+                    help="history depth of the publishers (default: the contract's SENSOR_PUB_QOS, "
+                         "tdcr.nodes.common.SENSOR_PUBLISHER_DEPTH)")
     ap.add_argument("--stall-recorder", type=float, default=0.0,
                     help="stop the recorder process (SIGSTOP) for this many seconds in the middle of the run, "
                          "then continue it (SIGCONT): a starved recorder, on purpose")
@@ -188,6 +189,7 @@ def main() -> int:
     bare_out, _ = bare.communicate(timeout=30)
 
     from tdcr.acquisition.bagio import bag_topics, custom_data
+    from tdcr.nodes.common import SENSOR_PUBLISHER_DEPTH
 
     bag = out / "bench"
     topics = bag_topics(bag)
@@ -196,7 +198,7 @@ def main() -> int:
     size = sum(p.stat().st_size for p in bag.glob("*.mcap"))
     minutes = args.seconds / 60.0
     fig = {
-        "seconds": args.seconds, "stall_recorder_s": args.stall_recorder, "queue_depth": args.queue_depth, "publisher_depth": args.publisher_depth or 1000, "load_average_1min": os.getloadavg()[0],
+        "seconds": args.seconds, "stall_recorder_s": args.stall_recorder, "queue_depth": args.queue_depth, "publisher_depth": args.publisher_depth or SENSOR_PUBLISHER_DEPTH, "load_average_1min": os.getloadavg()[0],
         "published": sent, "recorded": {k: topics.get(k, ("", 0))[1] for k in sent},
         "lost_messages": sum(max(0, v) for v in lost.values()),
         "recorder_reported_lost": report["lost_messages"], "recorder_losses": report.get("losses"),

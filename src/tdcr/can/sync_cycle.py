@@ -87,12 +87,13 @@ class SyncCycle:
         with self._answers:
             self._answer_count += 1
             complete = self._pending is not None and self._answer_count >= self._expected
-            stamp, self._pending = (self._pending, None) if complete else (None, self._pending)
-        if stamp is not None:
-            self._finish(stamp)
+        if complete:
+            self._finish_pending(complete_only=True)
 
-    def _take_pending(self) -> float | None:
+    def _take_pending(self, complete_only: bool) -> float | None:
         with self._answers:
+            if complete_only and self._answer_count < self._expected:
+                return None
             stamp, self._pending = self._pending, None
         return stamp
 
@@ -154,9 +155,7 @@ class SyncCycle:
         self._last_start = start
         for link in self.links:             # did each drive answer the previous SYNC (by now)?
             link.sync_misses = link.sync_misses + 1 if self._t_sync and link.t_tpdo < self._t_sync else 0
-        late = self._take_pending()         # the previous cycle's answers are incomplete: finish it now
-        if late is not None:
-            self._finish(late)
+        self._finish_pending(complete_only=False)   # the previous cycle's answers are incomplete: finish it now
         with self._lock:
             frames = self.rpdo_frames()
         for cob, data in frames:
@@ -172,15 +171,20 @@ class SyncCycle:
             self._pending = stamp
         self.send(cia402.COB_SYNC, b"")
 
-    def _finish(self, stamp: float) -> None:
-        """The cycle of the SYNC at `stamp` is answered (or the next SYNC is due): check, publish, notify."""
+    def _finish_pending(self, *, complete_only: bool) -> None:
+        """Finish the cycle in flight (if `complete_only`, only once all its answers are in): check,
+        publish with its SYNC stamp, notify. Taken under `_finishing`, so cycles finish one at a time and
+        in order whichever thread (cycle or receive) gets there first."""
         with self._finishing:
+            stamp = self._take_pending(complete_only)
+            if stamp is None:
+                return
             try:
                 self._check_drives()
                 self.cycles += 1
                 if self._on_cycle is not None:
                     self._on_cycle(stamp, self._snapshot())
-            except Exception as err:  # noqa: BLE001 - on the receive thread too: trip, never kill the thread
+            except Exception as err:  # on the receive thread too: trip, never kill the thread
                 log.exception("motor cycle failed")
                 self.supervisor.trip("cycle-error", f"motor cycle failed: {type(err).__name__}: {err}")
         with self._cycle_done:

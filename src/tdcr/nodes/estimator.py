@@ -30,7 +30,8 @@ from tdcr.errors import ModelError, TdcrError
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
 from rclpy.serialization import serialize_message
 
-from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips, to_time
+from tdcr.nodes.common import (SENSOR_PUB_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, from_time, pose_array_to_tips,
+                               to_time)
 from tdcr.nodes.runner import run
 from tdcr.paths import models_dir
 
@@ -148,9 +149,9 @@ class EstimatorNode(Node):
         self._last_arrival = 0
 
         t = robot.topics
-        self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_QOS)
+        self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_PUB_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, t.estimate_markers, MARKER_QOS)
-        self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_QOS)
+        self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_PUB_QOS)
         self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS)
         self.create_subscription(PoseArray, t.mocap_tips, self._on_mocap, SENSOR_QOS)
         self.diagnostics = DiagnosticsPublisher(self, self._health, topic=t.diagnostics, hardware_id="estimator")

@@ -19,7 +19,7 @@ from tdcr.can.loadcell import LoadCellReader
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
 from tdcr.interfaces import TensionSample
-from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, joint_state
+from tdcr.nodes.common import SENSOR_PUB_QOS, DiagnosticsPublisher, declare, joint_state
 from tdcr.nodes.runner import run
 from tdcr.rig import load_rig
 
@@ -37,7 +37,7 @@ class LoadCellNode(Node):
         self.tare_duration = float(declare(self, "tare_duration", 0.25))
         t = robot.topics
         self.names = robot.tendon_names
-        self.pub = self.create_publisher(JointState, t.tension, SENSOR_QOS)
+        self.pub = self.create_publisher(JointState, t.tension, SENSOR_PUB_QOS)
         self.reader = LoadCellReader(robot, on_sample=self._publish)
         # the receive thread decodes and publishes every sample: SCHED_FIFO just below the drives' cycle
         # and receive threads (tdcr.can.sync_cycle.CYCLE_PRIORITY), where allowed
