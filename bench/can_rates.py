@@ -98,6 +98,8 @@ def ros_part(seconds: float, rate: float, rig: str = "sim") -> dict:
     while time.monotonic() < deadline and diag.get("motor driver", {}).get("state") != "ENABLED":
         ex.spin_once(timeout_sec=0.05)
     if diag.get("motor driver", {}).get("state") != "ENABLED":
+        for p in others:            # the separate layout's driver and load-cell processes too (no orphans)
+            p.terminate()
         proc.terminate()
         raise SystemExit(f"sim_rig did not come up enabled: {proc.communicate(timeout=10)[0][-2000:]}")
     for key in rec:
