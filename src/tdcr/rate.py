@@ -38,6 +38,8 @@ def raise_thread_priority(priority: int) -> str:
 
     if not hasattr(os, "sched_setscheduler") or priority <= 0:
         return "normal priority (no SCHED_FIFO here)"
+    if os.environ.get("TDCR_RT") == "0":          # for comparison runs: every thread at normal priority
+        return "normal priority (TDCR_RT=0)"
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))   # 0: the calling thread
     except (PermissionError, OSError) as err:

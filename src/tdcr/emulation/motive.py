@@ -50,7 +50,7 @@ SYSTEM_LATENCY = 0.005            # s from mid-exposure to transmit (Motive repo
 # Slots a late emulator still catches up (sent back to back, each with its own exposure stamp); a longer
 # stall (> 0.2 s at 120 Hz) skips the slots instead of bursting stale frames.
 MAX_CATCH_UP = 24
-STREAM_PRIORITY = 45              # SCHED_FIFO of the frame stream thread
+STREAM_PRIORITY = 0               # SCHED_FIFO of the frame stream thread (0: normal; 45 gave no measured gain)
 CLIENT_TIMEOUT = 10.0             # s without any message before a unicast client is dropped
 APP_VERSION = Version(3, 1, 0, 0)  # the Motive release that streams NatNet 4.1
 # Markers of each tip's rigid body around its pivot [m] (emulator only; the node uses the pivot pose).
@@ -295,8 +295,7 @@ class MotiveServer:
         the slot's own exposure time, back to back until it has caught up; only a stall of more than
         MAX_CATCH_UP slots skips slots (and their frame numbers, counted in counts["late"]), as a Motive
         PC that missed camera frames would."""
-        # the camera clock is hardware on the real rig: the emulating thread runs under SCHED_FIFO where
-        # allowed (tdcr.rate.raise_thread_priority; the same as the emulated CAN devices)
+        # the camera clock is hardware on the real rig: STREAM_PRIORITY > 0 runs this thread under SCHED_FIFO
         self.priority = raise_thread_priority(STREAM_PRIORITY)
         period = 1.0 / self.rate
         t0 = time.monotonic()

@@ -38,7 +38,9 @@ from tdcr.rig import RigSettings, load_rig
 log = logging.getLogger(__name__)
 
 TWIN_MIN_CHANGE = 1e-4     # N: tensions closer than this to the last solved ones reuse its shape
-DEVICE_PRIORITY = 45       # SCHED_FIFO of the emulated devices' tick loop (tdcr.rate.raise_thread_priority)
+# SCHED_FIFO of the emulated devices' tick loop (tdcr.rate.raise_thread_priority); 0 = normal priority:
+# 45 gave no measurable gain in bench/stall_probe.py pairs (docs/can.md, "Stalls"), so it is off
+DEVICE_PRIORITY = 0
 CREEP_RESOLVE_PERIOD = 0.1  # s: a creeping twin (shortest retardation time ~2 s) is re-solved this often at rest
 
 
@@ -152,8 +154,7 @@ class EmulatedRig:
             self.motive = MotiveServer(robot, tips=self.tips, local_address=self.rig.mocap.local_address,
                                        command_port=cmd, data_port=data, multicast=self.rig.mocap.multicast,
                                        multicast_group=self.rig.mocap.multicast_group, rng=self.rng)
-        # the devices' own clock (drives, DAQ sampling): hardware is never descheduled, so the loop that
-        # emulates it runs under SCHED_FIFO (below the driver's cycle, 50), where it is allowed
+        # the devices' own clock (drives, DAQ sampling): DEVICE_PRIORITY > 0 runs it under SCHED_FIFO
         self._tick = _Loop("tick", robot.loadcells.rate, self._tick_body, priority=DEVICE_PRIORITY)
         self._twin_loop = _Loop("twin", robot.mocap.rate, self._twin_body)
         self.running = False

@@ -27,7 +27,7 @@ from tdcr.rig import load_rig
 class LoadCellNode(Node):
     """Thin: LoadCellReader decodes and checks; samples are published from the CAN receive thread."""
 
-    RX_PRIORITY = 48
+    RX_PRIORITY = 0     # SCHED_FIFO of the receive thread (0: normal; 48 gave no measured gain, docs/can.md)
 
     def __init__(self, **node_kwargs) -> None:
         super().__init__("tdcr_loadcell", **node_kwargs)
@@ -39,8 +39,7 @@ class LoadCellNode(Node):
         self.names = robot.tendon_names
         self.pub = self.create_publisher(JointState, t.tension, SENSOR_PUB_QOS)
         self.reader = LoadCellReader(robot, on_sample=self._publish)
-        # the receive thread decodes and publishes every sample: SCHED_FIFO just below the drives' cycle
-        # and receive threads (tdcr.can.sync_cycle.CYCLE_PRIORITY), where allowed
+        # the receive thread decodes and publishes every sample: RX_PRIORITY > 0 runs it under SCHED_FIFO
         self.reader.rx_priority_wanted = self.RX_PRIORITY
         self.sample_hooks: list = []      # in-process consumers (sim_rig: the driver's over-tension watch)
         self._last_level = 0
