@@ -3,9 +3,9 @@
 Each period the cycle thread sends one RPDO1 per drive (controlword, target position, target torque),
 then SYNC, and returns: it does not wait for the answers. The drives answer with TPDO1 (statusword,
 position, current) and TPDO2 (velocity, error code, mode display), which canopen's PDO callbacks hand
-to `on_tpdo1` / `on_tpdo2` here; the TPDO that completes the cycle's answers finishes the cycle on the
-receive thread (every drive's liveness and travel to the safety supervisor, the snapshot stamped with
-the cycle's SYNC to `on_cycle`). A cycle whose answers are still incomplete at the next SYNC is
+to `on_tpdo1` / `on_tpdo2` here; the TPDO that completes the cycle's answers wakes the finisher thread,
+which finishes the cycle (every drive's liveness and travel to the safety supervisor, the snapshot
+stamped with the cycle's SYNC to `on_cycle`): one wake-up per cycle, and the receive thread stays light. A cycle whose answers are still incomplete at the next SYNC is
 finished there, with what has arrived. Pipelined so, the period never waits on the round trip: in the
 separate layout that trip crosses three processes (driver -> hub -> emulated drives -> hub -> driver)
 and, on an idle VM, each hop can wait for a sleeping CPU (docs/can.md, "Separate layout on an idle
@@ -59,6 +59,7 @@ class SyncCycle:
         self._snapshot = snapshot
         self._on_cycle = on_cycle
         self._answers = threading.Lock()           # TPDOs received since the newest SYNC, and its stamp
+        self._answers_in = threading.Condition(self._answers)   # the cycle in flight is complete
         self._answer_count = 0
         self._expected = 0
         self._pending: float | None = None         # stamp (SYNC time) of the cycle not finished yet
@@ -66,6 +67,8 @@ class SyncCycle:
         self._cycle_done = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._finisher: threading.Thread | None = None
+        self.finisher_priority = "not started"
         self.cycles = 0
         self.overruns = 0
         self.intervals: deque[float] = deque(maxlen=1000)
@@ -84,11 +87,13 @@ class SyncCycle:
         self._answered()
 
     def _answered(self) -> None:
+        # The receive thread only counts and wakes the finisher once per cycle: the checks and the publish
+        # stay off it (under a flood of frames it must keep up with the bus; an EMCY must not wait).
         with self._answers:
             self._answer_count += 1
-            complete = self._pending is not None and self._answer_count >= self._expected
-        if complete:
-            self._finish_pending(complete_only=True)
+            complete = self._pending is not None and self._answer_count == self._expected
+            if complete:
+                self._answers_in.notify()
 
     def _take_pending(self, complete_only: bool) -> float | None:
         with self._answers:
@@ -122,7 +127,19 @@ class SyncCycle:
     # -- the thread -------------------------------------------------------------------------------
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="tdcr-can-cycle", daemon=True)
+        self._finisher = threading.Thread(target=self._finish_completed, name="tdcr-can-cycle-done", daemon=True)
         self._thread.start()
+        self._finisher.start()
+
+    def _finish_completed(self) -> None:
+        """Finisher thread: each cycle whose answers are all in is checked and published at once."""
+        self.finisher_priority = raise_thread_priority(max(0, CYCLE_PRIORITY - 2))
+        while not self._stop.is_set():
+            with self._answers:
+                self._answers_in.wait_for(lambda: self._stop.is_set() or (
+                    self._pending is not None and self._answer_count >= self._expected), timeout=0.5)
+            if not self._stop.is_set():
+                self._finish_pending(complete_only=True)
 
     @property
     def running(self) -> bool:
@@ -130,8 +147,12 @@ class SyncCycle:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._answers:
+            self._answers_in.notify_all()
         if self._thread is not None and self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self._finisher is not None and self._finisher.is_alive():
+            self._finisher.join(timeout=2.0)
 
     def _run(self) -> None:
         self.priority = raise_thread_priority(CYCLE_PRIORITY)
