@@ -11,9 +11,6 @@ from tdcr.learning.artifact import robot_fingerprint
 from tdcr.paths import models_dir
 
 
-@pytest.mark.xfail(strict=True, reason="models/report predates the current twin (E = 40 MPa, no provenance); "
-                                        "issue 12's final training on the default twin remains. Regenerate with "
-                                        "`tdcr report --ship models` and remove this mark (strict: it then fails)")
 def test_shipped_report_matches_the_current_twin():
     results = json.loads((models_dir() / "report" / "results.json").read_text())
     prov = results.get("provenance")
