@@ -19,17 +19,23 @@ def _frictionless(robot):
     return parse_robot(data)
 
 
-def test_residual_model_adds_the_physics_offline_and_live(tmp_path):
-    """Without friction the physics is the statics of each sample alone: compare with cold solves."""
-    robot = load_robot()
-    flat = _frictionless(robot)
+def _residual_artefact(tmp_path, robot, physics):
+    """An untrained residual GAANet over `physics`, saved: (path, module, normaliser)."""
     torch.manual_seed(0)
     cfg = GAANetConfig(dropout=0.0)
     rng = np.random.default_rng(0)
     norm = Normaliser.fit(rng.uniform(0, 4.9, (50, 6)), rng.normal(0, 1e-3, (50, 2, 3)))
     module = GAANet(cfg).eval()
     path = save_artifact(tmp_path / "r.pt", kind="gaanet-residual", config=cfg.to_dict(), module=module,
-                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=flat)
+                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=physics)
+    return path, module, norm
+
+
+def test_residual_model_adds_the_physics_offline_and_live(tmp_path):
+    """Without friction the physics is the statics of each sample alone: compare with cold solves."""
+    robot = load_robot()
+    flat = _frictionless(robot)
+    path, module, norm = _residual_artefact(tmp_path, robot, flat)
     t = 0.3 + np.outer(np.linspace(0, 1, 8), [3.0, 0.1, 0.1, 2.0, 0.1, 2.0])
     statics = StaticModel(flat)
     physics = np.stack([statics.to_base(statics.solve(row).tips[:2]) for row in t])   # independent cold solves
@@ -87,12 +93,7 @@ def test_residual_physics_hangs_the_trial_payload_offline_and_live(tmp_path):
     offline through predict(payload_kg=), live through set_payload; both equal cold statics with it."""
     robot = load_robot()
     flat = _frictionless(robot)
-    torch.manual_seed(0)
-    cfg = GAANetConfig(dropout=0.0)
-    rng = np.random.default_rng(0)
-    norm = Normaliser.fit(rng.uniform(0, 4.9, (50, 6)), rng.normal(0, 1e-3, (50, 2, 3)))
-    path = save_artifact(tmp_path / "r.pt", kind="gaanet-residual", config=cfg.to_dict(), module=GAANet(cfg).eval(),
-                         normaliser=norm, tendon_names=robot.tendon_names, robot=robot, physics=flat)
+    path, _, _ = _residual_artefact(tmp_path, robot, flat)
     t = 0.3 + np.outer(np.linspace(0, 1, 4), [3.0, 0.1, 0.1, 2.0, 0.1, 2.0])
     statics = StaticModel(flat)
     loaded = np.stack([statics.to_base(statics.solve(row, payload_kg=0.02).tips[:2]) for row in t])

@@ -94,7 +94,21 @@ def _mask(y: torch.Tensor, keep: torch.Tensor | None) -> torch.Tensor:
     return r if keep is None else r.mul_(keep)
 
 
-class HandGAANet:
+class _ThroughStacked:
+    """Evaluation and export of a hand-trained stack go through stacked.py's function (`self.ref`),
+    with the weights converted by the subclass's `to_stacked`."""
+
+    def eval_forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Eval-mode outputs (running statistics, no dropout) through stacked.py's function."""
+        with torch.inference_mode():
+            pred, _ = self.ref.forward(self.to_stacked(), self.bufs, x, False)
+        return pred
+
+    def export(self, s: int):
+        return self.ref.export(self.to_stacked(), self.bufs, s)
+
+
+class HandGAANet(_ThroughStacked):
     """S stacked GAANets (no tension history, decoder kernel = stride) with a hand-written step."""
 
     def __init__(self, cfg: GAANetConfig, seeds: list[int]):
@@ -330,17 +344,9 @@ class HandGAANet:
                     dh[:, :, j:] += du[:, :, :length - j, j]
         return extras
 
-    def eval_forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Eval-mode outputs (running statistics, no dropout) through stacked.py's function."""
-        with torch.inference_mode():
-            pred, _ = self.ref.forward(self.to_stacked(), self.bufs, x, False)
-        return pred
-
-    def export(self, s: int):
-        return self.ref.export(self.to_stacked(), self.bufs, s)
 
 
-class HandMLP:
+class HandMLP(_ThroughStacked):
     """S stacked MLPs (eq. 2) with a hand-written step; weights W (S, in, out), b (S, out)."""
 
     def __init__(self, cfg: MLPConfig, seeds: list[int]):
@@ -401,13 +407,6 @@ class HandMLP:
                 d = torch.bmm(d, p[f"l{i}.w"].transpose(1, 2)).mul_(masks[i - 1])
         return extras
 
-    def eval_forward(self, x: torch.Tensor) -> torch.Tensor:
-        with torch.inference_mode():
-            pred, _ = self.ref.forward(self.to_stacked(), self.bufs, x, False)
-        return pred
-
-    def export(self, s: int):
-        return self.ref.export(self.to_stacked(), self.bufs, s)
 
 
 class StackedLoss:
