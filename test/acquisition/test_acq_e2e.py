@@ -73,13 +73,18 @@ def test_c_trial_on_the_emulated_rig_recorded_summarised_extracted(node_process,
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     report = json.loads(meta["custom_data"]["tdcr.recorder"])
     sync = report["sync"]
-    assert sync["paired"] + sync["rejected_skew"] + sync["rejected_no_tension"] + sync["invalid"] == sync["frames"]
+    assert sync["paired"] + sync["rejected_skew"] + sync["rejected_no_tension"] + sync["invalid"] \
+        + sync["before_tension"] == sync["frames"]
     assert trial["samples"] >= 60, (trial, sync)
-    valid = sync["frames"] - sync["invalid"]
+    # Frames stamped before the recorder's first tension sample (its tension reader matched the rig's
+    # publisher later than its mocap reader did: DDS discovery) are the recording's start, not pairs
+    # lost; the runner started the trial only once both streams flowed (checked below: the trial pairs).
+    valid = sync["frames"] - sync["invalid"] - sync["before_tension"]
     # A starved emulated DAQ drops samples (counted at the source); each one can leave at most one
     # 120 Hz frame without a sample within 5 ms. Everything else must pair.
     daq_lost = int((report.get("daq_counter") or {}).get("lost_samples", 0) or 0)
-    assert sync["paired"] >= 0.95 * valid - daq_lost, (sync, report.get("daq_counter"))
+    print("sync", json.dumps(sync), "daq lost", daq_lost)
+    assert sync["paired"] >= 0.99 * valid - daq_lost, json.dumps({k: v for k, v in report.items() if k != "skews"})
     assert max(r[1] for r in trial["tension_range_n"].values()) > 1.5          # it pulled
 
     # pairs carry the identical stamp of a recorded mocap frame (independent reader)
@@ -87,6 +92,9 @@ def test_c_trial_on_the_emulated_rig_recorded_summarised_extracted(node_process,
     frames = {ns(m.header.stamp) for _, m in msgs[robot.topics.mocap_tips]}
     pairs = [ns(m.header.stamp) for _, m in msgs[robot.topics.sync_tension]]
     assert pairs and all(p in frames for p in pairs)
+    start = next(json.loads(m.data)["stamp"] for _, m in msgs[robot.topics.trial_event]
+                 if json.loads(m.data)["phase"] == "start")
+    assert ns(msgs[robot.topics.tension][0][1].header.stamp) * 1e-9 < start    # the trial had its tensions
     assert robot.topics.motor_command in msgs and robot.topics.motor_state in msgs
 
     out = subprocess.run([sys.executable, "-m", "tdcr.cli.main", "dataset", "build", str(bag), "-o",

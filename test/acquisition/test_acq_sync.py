@@ -45,7 +45,8 @@ def test_invalid_frames_never_pair_and_missing_tension_expires():
     s = TensionSync(max_skew=0.005, max_wait=1.0)
     assert s.add_frame(0.0, np.zeros(3), np.zeros(3)) == []           # before any sample: waits
     s.add_tension(0.001, lin(0.001))
-    assert s.stats.rejected_no_tension == 1                            # no sample before it
+    # stamped before the first sample ever received: the tension stream had not begun, not a lost pair
+    assert s.stats.before_tension == 1 and s.stats.rejected_no_tension == 0
     s.add_frame(0.002, np.zeros(3), np.zeros(3), valid=False)
     assert s.stats.invalid == 1 and s.pending == 0
     s.add_frame(0.5, np.zeros(3), np.zeros(3), arrival=10.0)
@@ -54,9 +55,17 @@ def test_invalid_frames_never_pair_and_missing_tension_expires():
     assert s.expire(10.9) == [] and s.pending == 2
     s.add_frame(1.6, np.zeros(3), np.zeros(3), arrival=11.1)     # 1.1 s later: the DAQ sent nothing
     s.expire(11.1)
-    assert s.pending == 2 and s.stats.rejected_no_tension == 2
+    assert s.pending == 2 and s.stats.rejected_no_tension == 1
     s.expire(21.2)                                               # max_age (10 s of wall time)
-    assert s.pending == 0 and s.stats.rejected_no_tension == 4
+    assert s.pending == 0 and s.stats.rejected_no_tension == 3 and s.stats.before_tension == 1
+
+
+def test_a_late_frame_older_than_the_kept_history_is_a_lost_pair_not_a_start():
+    s = TensionSync(max_skew=0.005, history=1.0)
+    for k in range(int(5.0 / DAQ)):                        # 5 s of samples; only the last second is kept
+        s.add_tension(k * DAQ, lin(k * DAQ))
+    assert s.add_frame(0.5, np.zeros(3), np.zeros(3)) == []   # processed seconds late
+    assert s.stats.rejected_no_tension == 1 and s.stats.before_tension == 0
 
 
 def test_late_and_duplicate_samples_keep_the_buffer_sorted():

@@ -205,7 +205,7 @@ class Recording:
             "occluded_frames": self.upstream_delta(OCCLUSION_KEYS),
             "sync": {"topic": t.sync_tension, "max_skew_s": self.sync.max_skew, "frames": s.frames,
                      "invalid": s.invalid, "paired": s.paired, "rejected_skew": s.rejected_skew,
-                     "rejected_no_tension": s.rejected_no_tension,
+                     "rejected_no_tension": s.rejected_no_tension, "before_tension": s.before_tension,
                      "skew_max_s": round(s.skew_max(), 6), "skew_p99_s": round(s.skew_p99(), 6)},
             "lost_messages": self.lost_messages(),
         }
@@ -227,6 +227,7 @@ class Recording:
         values = {"bag": r["bag"], "lost_messages": str(r["lost_messages"]),
                   "pairs": str(sync["paired"]), "pairs_rejected_skew": str(sync["rejected_skew"]),
                   "pairs_rejected_no_tension": str(sync["rejected_no_tension"]),
+                  "frames_before_tension": str(sync["before_tension"]),
                   "invalid_frames": str(sync["invalid"]), "skew_max_ms": f"{sync['skew_max_s'] * 1e3:.2f}",
                   "not_written": str(r["not_written"])}
         for topic, g in self.gaps.items():

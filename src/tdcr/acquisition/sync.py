@@ -17,6 +17,12 @@ the recorder's wall clock (after a stall of the recorder the wall clock says "la
 a frame is given up when frames `max_wait` newer than it have come and still no tension sample at or
 after its stamp (the DAQ stopped, or its samples are missing), or when it waited `max_age` s of wall
 time. `history` s of samples are kept for frames processed later than the samples around them.
+
+A frame stamped before the first tension sample the synchroniser ever got is not a lost pair but the
+start of a recording: the recorder's readers match their publishers one by one (DDS discovery between
+processes, up to a second on a busy host), so the mocap stream can begin before the tension stream.
+Those frames are counted apart (`before_tension`); the trial runner starts no trial before both
+streams reach the recorder.
 """
 
 from __future__ import annotations
@@ -66,6 +72,7 @@ class SyncStats:
     paired: int = 0
     rejected_skew: int = 0       # bracketing samples further than max_skew
     rejected_no_tension: int = 0  # no tension sample before, or none after within max_wait
+    before_tension: int = 0      # stamped before the first tension sample received: not yet synchronised
     skews: list[float] = field(default_factory=list)
 
     @property
@@ -102,6 +109,7 @@ class TensionSync:
         self.max_age = max_age
         self._newest_frame = -math.inf                # s, stamp of the newest frame seen
         self._t: list[float] = []            # sorted tension stamps within `history`
+        self._first_tension = math.inf       # s, stamp of the earliest tension sample ever received
         self._v: list[np.ndarray] = []
         self._pending: deque[_Frame] = deque()
         self.stats = SyncStats()
@@ -109,6 +117,7 @@ class TensionSync:
     def add_tension(self, stamp: float, tensions: np.ndarray) -> list[SyncPair]:
         """A DAQ sample; returns the pairs of frames that were waiting for it."""
         vec = np.asarray(tensions, dtype=np.float64)
+        self._first_tension = min(self._first_tension, stamp)
         if not self._t or stamp > self._t[-1]:
             self._t.append(stamp)
             self._v.append(vec)
@@ -175,8 +184,11 @@ class TensionSync:
 
     def _resolve(self, f: _Frame) -> SyncPair | None:
         around = pairing.bracket(self._t, f.stamp)   # a sample at or after the stamp exists: see _drain
-        if around is None:
-            self.stats.rejected_no_tension += 1      # no sample before this frame
+        if around is None:                           # no sample before this frame
+            if f.stamp < self._first_tension:
+                self.stats.before_tension += 1       # the tension stream had not reached us yet
+            else:
+                self.stats.rejected_no_tension += 1
             return None
         skew = pairing.skew(self._t, around, f.stamp)
         if skew > self.max_skew:
