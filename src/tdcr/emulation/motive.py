@@ -41,11 +41,16 @@ from tdcr.mocap.protocol import (
     Version,
 )
 from tdcr.physics.sensors import MocapModel
+from tdcr.rate import raise_thread_priority
 
 log = logging.getLogger(__name__)
 
 CLOCK_FREQUENCY = 10_000_000      # host ticks per second
 SYSTEM_LATENCY = 0.005            # s from mid-exposure to transmit (Motive reports a few ms for Flex13 setups)
+# Slots a late emulator still catches up (sent back to back, each with its own exposure stamp); a longer
+# stall (> 0.2 s at 120 Hz) skips the slots instead of bursting stale frames.
+MAX_CATCH_UP = 24
+STREAM_PRIORITY = 0               # SCHED_FIFO of the frame stream thread (0: normal; 45 gave no measured gain)
 CLIENT_TIMEOUT = 10.0             # s without any message before a unicast client is dropped
 APP_VERSION = Version(3, 1, 0, 0)  # the Motive release that streams NatNet 4.1
 # Markers of each tip's rigid body around its pivot [m] (emulator only; the node uses the pivot pose).
@@ -285,8 +290,13 @@ class MotiveServer:
             return list(self.clients)
 
     def _stream(self) -> None:
-        """Frames on the camera clock: frame k is due at t0 + k / rate. A short stall is caught up; a long one
-        skips slots, and their frame numbers, as a real Motive PC that missed camera frames would."""
+        """Frames on the camera clock: frame k is exposed at slot t0 + k / rate and sent `latency` later.
+        A real Motive sends every camera frame, so a late emulator still sends every slot, stamped with
+        the slot's own exposure time, back to back until it has caught up; only a stall of more than
+        MAX_CATCH_UP slots skips slots (and their frame numbers, counted in counts["late"]), as a Motive
+        PC that missed camera frames would."""
+        # the camera clock is hardware on the real rig: STREAM_PRIORITY > 0 runs this thread under SCHED_FIFO
+        self.priority = raise_thread_priority(STREAM_PRIORITY)
         period = 1.0 / self.rate
         t0 = time.monotonic()
         k = 0
@@ -295,15 +305,20 @@ class MotiveServer:
             if delay > 0 and self._stop.wait(delay):
                 return
             behind = int((time.monotonic() - (t0 + k * period)) / period)
-            if behind > 3:
+            if behind > MAX_CATCH_UP:
                 self.counts["late"] += behind
                 self.frame_number += behind
                 k += behind
-            self._one_frame()
+            self._one_frame(t0 + k * period)
             k += 1
 
-    def _one_frame(self) -> None:
-        exposure_ticks, exposure_time = host_ticks(), time.time()
+    def _one_frame(self, slot: float | None = None) -> None:
+        """Frame of the camera slot at monotonic time `slot` (default: now). The stamps are the slot's;
+        the twin is sampled now (the same instant unless the emulator is catching up)."""
+        now = time.monotonic()
+        slot = now if slot is None else min(slot, now)
+        exposure_ticks = int(round(slot * CLOCK_FREQUENCY))
+        exposure_time = time.time() - (now - slot)
         try:
             p_true, d_true = (np.asarray(v, dtype=float).reshape(3) for v in self.tips())
         except Exception:  # a failing twin must not stop the camera stream; skip this frame, Motive-like
