@@ -16,9 +16,17 @@ from sensor_msgs.msg import JointState
 from tdcr.health import MAX_NAME, bounded
 from tdcr.interfaces import Health, TipPair
 
-# Sensor topics: reliable, with depth for ~4 s at 240 Hz so a busy recorder loses nothing (DESIGN.md).
+# Sensor topics: reliable; subscribers keep ~4 s at 240 Hz (DESIGN.md).
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Publishers of sensor topics keep 50 s of the 240 Hz tension: a reliable KEEP_LAST writer overwrites
+# samples a starved reader has not acknowledged yet, so its depth is how long the recorder may stall
+# without loss. Measured (bench/acq_record.py --stall-recorder 7, the recorder SIGSTOPped 7 s): depth
+# 1000 lost 684 tensions (7 s x 240 Hz - 1000), depth 10000 none (docs/acquisition.md). Volatile: no
+# late joiner is replayed this history; a live subscriber's own depth (SENSOR_QOS) bounds its backlog.
+SENSOR_PUBLISHER_DEPTH = 12000
+SENSOR_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=SENSOR_PUBLISHER_DEPTH,
+                            reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 # Events and commands: reliable; late joiners get the last trial event.
 EVENT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50,
                        reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

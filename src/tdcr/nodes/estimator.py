@@ -31,7 +31,7 @@ from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput,
 from rclpy.serialization import serialize_message
 
 from tdcr.interfaces import payload_from_event
-from tdcr.nodes.common import (EVENT_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, from_time,
+from tdcr.nodes.common import (EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, from_time,
                                pose_array_to_tips, to_time)
 from tdcr.nodes.runner import run
 from tdcr.paths import models_dir
@@ -150,9 +150,9 @@ class EstimatorNode(Node):
         self._last_arrival = 0
 
         t = robot.topics
-        self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_QOS)
+        self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_PUB_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, t.estimate_markers, MARKER_QOS)
-        self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_QOS)
+        self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_PUB_QOS)
         self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS)
         self.create_subscription(PoseArray, t.mocap_tips, self._on_mocap, SENSOR_QOS)
         # The trial's payload (latched): a residual model's physics hangs it at the tip.

@@ -21,7 +21,7 @@ from tdcr.description import load_robot
 from tdcr.mocap.client import LinkSettings, NatNetClient
 from tdcr.mocap.protocol import MocapFrame
 from tdcr.mocap.tracker import TipTracker
-from tdcr.nodes.common import SENSOR_QOS, DiagnosticsPublisher, declare, now_s, tips_to_pose_array
+from tdcr.nodes.common import SENSOR_PUB_QOS, DiagnosticsPublisher, declare, now_s, tips_to_pose_array
 from tdcr.nodes.runner import run
 from tdcr.rig import load_rig
 
@@ -46,7 +46,7 @@ class MocapNode(Node):
         # m beyond the reachable workspace before a tip is dropped as impossible; < 0: from the description
         margin = float(declare(self, "workspace_margin", -1.0))
         self.tracker = TipTracker(robot, workspace_margin=margin if margin >= 0 else None)
-        self.publisher = self.create_publisher(PoseArray, robot.topics.mocap_tips, SENSOR_QOS)
+        self.publisher = self.create_publisher(PoseArray, robot.topics.mocap_tips, SENSOR_PUB_QOS)
         self.client = NatNetClient(link, on_frame=self._on_frame, on_models=self.tracker.set_models,
                                    on_lost=self.tracker.on_link_lost, clock=lambda: now_s(self),
                                    stale_timeout=stale, received_to_exposure=received_to_exposure)

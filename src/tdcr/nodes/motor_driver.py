@@ -25,7 +25,7 @@ from tdcr.can.watchdog import CommandWatchdog, WatchdogSettings
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
 from tdcr.interfaces import DriveMode
-from tdcr.nodes.common import EVENT_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, joint_state
+from tdcr.nodes.common import EVENT_QOS, SENSOR_PUB_QOS, DiagnosticsPublisher, declare, joint_state
 from tdcr.nodes.runner import run
 from tdcr.rig import load_rig
 from tdcr.tendons import TendonNamesError, TendonOrder
@@ -64,7 +64,7 @@ class MotorDriverNode(Node):
         t = robot.topics
         self.names = robot.tendon_names
         self.tendon_order = TendonOrder(self.names)
-        self.state_pub = self.create_publisher(JointState, t.motor_state, SENSOR_QOS)
+        self.state_pub = self.create_publisher(JointState, t.motor_state, SENSOR_PUB_QOS)
         self.group = DriveGroup(robot, bus if bus is not None else open_bus(rig.can, channel=channel), settings,
                                 on_cycle=self._publish_state, on_trip=lambda _trip: self.diagnostics.check_change())
         # Command watchdog (tdcr.can.watchdog): settings from the rig file, parameters may override them

@@ -16,8 +16,8 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -28,11 +28,11 @@ from tdcr.acquisition.recording import Recording, TopicSpec
 from tdcr.acquisition.sync import frame_valid
 from tdcr.description import load_robot
 from tdcr.emulation.asbuilt import ASBUILT_METADATA_KEY, build_emulated_robot
-from tdcr.rig import load_rig
 from tdcr.errors import TdcrError
-from tdcr.nodes.common import DIAGNOSTICS_QOS, EVENT_QOS, SENSOR_QOS, DiagnosticsPublisher, declare
+from tdcr.nodes.common import DIAGNOSTICS_QOS, EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, DiagnosticsPublisher, declare
 from tdcr.nodes.runner import run
 from tdcr.paths import bags_dir
+from tdcr.rig import load_rig
 from tdcr.tendons import TendonNamesError, TendonOrder
 
 BATCH_LIMIT = 2000   # messages per callback at most, so one flooded topic cannot starve the others
@@ -99,7 +99,7 @@ class RecorderNode(Node):
         self._error_logged = False
         self._lock = threading.Lock()   # close() vs a callback still running in a multi-threaded executor
         group = MutuallyExclusiveCallbackGroup()   # the core is single-threaded
-        self.sync_pub = self.create_publisher(JointState, t.sync_tension, SENSOR_QOS, callback_group=group)
+        self.sync_pub = self.create_publisher(JointState, t.sync_tension, SENSOR_PUB_QOS, callback_group=group)
         handlers = {t.tension: self._on_tension, t.mocap_tips: self._on_tips, t.diagnostics: self._on_diag}
         for spec, ros_qos in specs:
             if ros_qos is None:
