@@ -60,6 +60,28 @@ def test_invalid_frames_never_pair_and_missing_tension_expires():
     assert s.pending == 0 and s.stats.rejected_no_tension == 3 and s.stats.before_tension == 1
 
 
+def test_frames_given_up_before_the_tension_stream_began_are_its_start():
+    s = TensionSync(max_skew=0.005, max_wait=1.0)
+    for k in range(300):                                   # 2.5 s of frames, no tension yet
+        s.add_frame(k / 120, np.zeros(3), np.zeros(3), arrival=k / 120)
+        s.expire(k / 120)
+    assert s.stats.rejected_no_tension == 0 and s.stats.before_tension == 0 and s.pending < 130
+    first = 2.0                                            # the reader matched: samples from 2.0 s on
+    for k in range(int(0.6 / DAQ)):
+        s.add_tension(first + k * DAQ, lin(first + k * DAQ))
+    # frames stamped before 2.0 s: the start; those after it pair
+    assert s.stats.before_tension == 240 and s.stats.rejected_no_tension == 0 and s.stats.paired == 60
+
+
+def test_frames_given_up_when_no_tension_ever_comes_are_unpaired():
+    s = TensionSync(max_skew=0.005, max_wait=1.0)
+    for k in range(300):
+        s.add_frame(k / 120, np.zeros(3), np.zeros(3), arrival=k / 120)
+        s.expire(k / 120)
+    s.flush()
+    assert s.stats.rejected_no_tension == 300 and s.stats.before_tension == 0
+
+
 def test_a_late_frame_older_than_the_kept_history_is_a_lost_pair_not_a_start():
     s = TensionSync(max_skew=0.005, history=1.0)
     for k in range(int(5.0 / DAQ)):                        # 5 s of samples; only the last second is kept

@@ -21,8 +21,9 @@ time. `history` s of samples are kept for frames processed later than the sample
 A frame stamped before the first tension sample the synchroniser ever got is not a lost pair but the
 start of a recording: the recorder's readers match their publishers one by one (DDS discovery between
 processes, up to a second on a busy host), so the mocap stream can begin before the tension stream.
-Those frames are counted apart (`before_tension`); the trial runner starts no trial before both
-streams reach the recorder.
+Those frames are counted apart (`before_tension`), also when they were given up (`max_wait`) before
+that first sample came: they are judged once it comes, and if it never comes they are unpaired. The
+trial runner starts no trial before both streams reach the recorder.
 """
 
 from __future__ import annotations
@@ -110,6 +111,7 @@ class TensionSync:
         self._newest_frame = -math.inf                # s, stamp of the newest frame seen
         self._t: list[float] = []            # sorted tension stamps within `history`
         self._first_tension = math.inf       # s, stamp of the earliest tension sample ever received
+        self._given_up_unsynced: list[float] = []   # stamps of frames given up before any tension sample
         self._v: list[np.ndarray] = []
         self._pending: deque[_Frame] = deque()
         self.stats = SyncStats()
@@ -118,6 +120,11 @@ class TensionSync:
         """A DAQ sample; returns the pairs of frames that were waiting for it."""
         vec = np.asarray(tensions, dtype=np.float64)
         self._first_tension = min(self._first_tension, stamp)
+        if self._given_up_unsynced:          # the first sample: now those frames can be judged
+            before = sum(1 for f in self._given_up_unsynced if f < stamp)
+            self.stats.before_tension += before
+            self.stats.rejected_no_tension += len(self._given_up_unsynced) - before
+            self._given_up_unsynced.clear()
         if not self._t or stamp > self._t[-1]:
             self._t.append(stamp)
             self._v.append(vec)
@@ -153,13 +160,17 @@ class TensionSync:
             if not (self._newest_frame - f.stamp > self.max_wait or now - f.arrival > self.max_age):
                 break
             self._pending.popleft()
-            self.stats.rejected_no_tension += 1
+            if math.isinf(self._first_tension):
+                self._given_up_unsynced.append(f.stamp)    # judged when the first sample comes
+            else:
+                self.stats.rejected_no_tension += 1
         return out
 
     def flush(self) -> None:
         """At the end of a recording: every frame still waiting is counted as unpaired."""
-        self.stats.rejected_no_tension += len(self._pending)
+        self.stats.rejected_no_tension += len(self._pending) + len(self._given_up_unsynced)
         self._pending.clear()
+        self._given_up_unsynced.clear()
 
     @property
     def pending(self) -> int:
