@@ -61,6 +61,9 @@ BROKEN = {
     "metrics_list": _set("metrics", [1]),
     "state_dict_empty": _set("state_dict", {}),
     "config_negative_width": lambda p: p["config"].update(hidden=[-4]),
+    # finite, positive and small, yet every normalised input overflows float32 (found by bench/fuzz_inputs.py)
+    "in_std_tiny": _norm("in_std", [1e-40] * 6),
+    "weight_nan": lambda p: next(t for t in p["state_dict"].values() if t.is_floating_point()).fill_(float("nan")),
 }
 
 

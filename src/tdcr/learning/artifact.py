@@ -252,6 +252,10 @@ def check_contents(payload: dict, path: Path) -> None:
     state = need("state_dict", dict, "a mapping of tensors")
     if not state or not all(isinstance(k, str) and isinstance(t, torch.Tensor) for k, t in state.items()):
         raise ModelError(f"model file {path}: `state_dict` must map parameter names to tensors; re-train it")
+    bad = [k for k, t in state.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if bad:
+        raise ModelError(f"model file {path}: weights {', '.join(bad[:3])}{' ...' if len(bad) > 3 else ''} hold "
+                         f"NaN or inf; re-train it")
     names = need("tendon_names", list, "a list of tendon names")
     if not names or not all(isinstance(n, str) and n for n in names) or len(set(names)) != len(names):
         raise ModelError(f"model file {path}: `tendon_names` must be distinct non-empty names, got "
@@ -308,4 +312,23 @@ def load_model(path: str | Path | None = None, *, robot: RobotDescription | None
         raise ModelError(f"model file {path}: weights do not fit its config ({first[:300]}); "
                          f"re-train it") from err
     dev = torch.device(device) if device is not None else torch.device("cpu")
-    return TipModel(payload, module, dev, path, robot)
+    model = TipModel(payload, module, dev, path, robot)
+    _check_outputs(model, robot, path)
+    return model
+
+
+@torch.no_grad()
+def _check_outputs(model: TipModel, robot: RobotDescription, path: Path) -> None:
+    """The network gives finite tips over the description's tension range. Finite weights and
+    normalisation can still overflow (a std of 1e-40 makes every input infinite in float32), and a
+    model that answers NaN to valid tensions must not load (the fuzzer found one: bench/fuzz_inputs.py)."""
+    lo, hi = max(0.0, robot.limits.tension_min), robot.limits.tension_max
+    probe = np.repeat(np.linspace(lo, hi, 5)[:, None], len(model.tendon_names), axis=1)
+    with np.errstate(all="ignore"):
+        x = torch.from_numpy(model.normalise_input(probe)).to(model.device)
+        past = x[:, None, :].repeat(1, model.history, 1) if model.history else None
+        y = model.denormalise_output(model.module(x, past).double().cpu().numpy())
+    if not np.isfinite(y).all():
+        raise ModelError(f"model file {path}: the network gives non-finite tips for tensions within the "
+                         f"description's limits [{lo:g}, {hi:g}] N (overflowing normalisation or weights); "
+                         f"re-train it")
