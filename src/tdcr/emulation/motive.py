@@ -48,8 +48,10 @@ log = logging.getLogger(__name__)
 CLOCK_FREQUENCY = 10_000_000      # host ticks per second
 SYSTEM_LATENCY = 0.005            # s from mid-exposure to transmit (Motive reports a few ms for Flex13 setups)
 # Slots a late emulator still catches up (sent back to back, each with its own exposure stamp); a longer
-# stall (> 0.2 s at 120 Hz) skips the slots instead of bursting stale frames.
-MAX_CATCH_UP = 24
+# stall (> 1 s at 120 Hz) skips the slots instead of bursting stale frames. The real Motive runs on a PC
+# of its own and sends every camera frame; the emulator shares the host with the whole stack, where
+# 0.2 s stalls happen at load 6 on 2 cores (24 slots skipped 27 frames in bench/sync_rate.py there).
+MAX_CATCH_UP = 120
 STREAM_PRIORITY = 0               # SCHED_FIFO of the frame stream thread (0: normal; 45 gave no measured gain)
 CLIENT_TIMEOUT = 10.0             # s without any message before a unicast client is dropped
 APP_VERSION = Version(3, 1, 0, 0)  # the Motive release that streams NatNet 4.1
