@@ -66,8 +66,9 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
             "`python bench/mocap_latency.py`"),
         Row("synchronised bags", "stack up + campaign: {sync_rate.paired_fraction:.2%} of valid frames paired "
             "(skew max {sync_rate.skew_max_ms:.2f} ms, rule 5 ms), `/tdcr/sync/tension` {sync_rate.sync_rate_hz:.1f} "
-            "Hz of 120 (frames missing: the emulated Motive's skipped slots, {sync_rate.losses.mocap.at_source} "
-            "counted at the source)", "`python bench/sync_rate.py`"),
+            "Hz of 120 (frames not paired: {sync_rate.losses.mocap.occluded} occluded by the description's "
+            "occlusion model, {sync_rate.losses.mocap.at_source} slots the emulated Motive skipped)",
+            "`python bench/sync_rate.py`"),
         Row("recording", "{acq_record.seconds:.0f} s at 240 + 120 + 120 Hz: {acq_record.lost_messages} lost; recorder "
             "{acq_record.recorder_cpu_share:.0%} of a core ({acq_record.recorder_vs_bare_cpu_ratio:.1f}x a bare "
             "subscriber); {acq_record.bag_mb_per_minute:.1f} MB/min", "`python bench/acq_record.py --seconds 600`"),
