@@ -11,6 +11,12 @@ Phase 2: 1 kHz for --fast-seconds (default 30): per-second median latency and it
 backlog shows as a positive trend and as drops.
 Model: --model, else models/gaanet.pt, else a seeded untrained GAANet artefact (the paper architecture;
 inference time does not depend on the weights).
+Input (--input): "trial" (default) a C-shape pull and release, an S-shape one and a random walk through
+the tension box, with load-cell noise, so a physics-based model solves a new equilibrium every sample
+as live; "constant" all tendons at 2 N (the input of the first version of this bench: a warm-started
+physics then does no Newton step at all, which understates its cost).
+CPU: each node process's CPU time (user + system, /proc/PID/stat) over each phase, per message sent:
+the cost of a message, robust to how loaded the host is, estimator next to relay.
 Run: `nice python bench/live_latency.py [--quick]`; ends with one JSON line.
 """
 
@@ -130,8 +136,32 @@ def trend(sent: list[tuple[int, float]], sink: Sink) -> dict:
             "trend_ms_per_s": round(slope, 4), "backlog_growing": bool(last > first + 10.0)}
 
 
-def publish_phase(pub, template: bytearray, rate: float, seconds: float, stop: threading.Event) -> list:
-    """Publish at `rate` on an absolute schedule, stamp = wall time at publish; returns [(stamp ns, t)]."""
+def tension_stream(kind: str, n: int, tendons: int, high: float, *, seed: int = 0) -> np.ndarray:
+    """(n, m) tensions [N] for --input: "constant" 2 N; "trial" a C pull-release, an S one, a random walk."""
+    if kind == "constant":
+        return np.full((n, tendons), 2.0)
+    rng = np.random.default_rng(seed)
+    third = max(1, n // 3)
+    up = np.sin(np.pi * np.linspace(0.0, 1.0, third)) ** 2
+    c = np.zeros(tendons)
+    c[0], c[tendons // 2] = 0.7 * high, 0.55 * high        # one proximal and one distal tendon: a C
+    sh = np.zeros(tendons)
+    sh[1], sh[tendons - 2] = 0.6 * high, 0.7 * high         # opposite sides: an S
+    walk = np.abs(np.cumsum(rng.normal(0.0, 0.02 * high, (n - 2 * third, tendons)), axis=0)) % (0.9 * high)
+    out = np.concatenate([0.3 + np.outer(up, c), 0.3 + np.outer(up, sh), walk])
+    return np.clip(out + rng.normal(0.0, 0.004, out.shape), 0.0, high)   # load-cell noise ~4 mN
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time [s] of a process (all its threads), from /proc/PID/stat."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def publish_phase(pub, messages: list[bytearray], rate: float, seconds: float, stop: threading.Event) -> list:
+    """Publish at `rate` on an absolute schedule, stamp = wall time at publish; returns [(stamp ns, t)].
+    `messages` are serialized JointStates, cycled; only their stamp is patched."""
     sent = []
     period = 1.0 / rate
     t0 = time.monotonic()
@@ -144,6 +174,7 @@ def publish_phase(pub, template: bytearray, rate: float, seconds: float, stop: t
         if wait > 0:
             time.sleep(wait)
         now = time.time_ns()
+        template = messages[k % len(messages)]
         struct.pack_into("<iI", template, 4, now // 1_000_000_000, now % 1_000_000_000)
         pub.publish(bytes(template))
         sent.append((now, time.monotonic()))
@@ -159,6 +190,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="20 s at 120 Hz and 8 s at 1 kHz")
     ap.add_argument("--model", type=Path, default=None)
     ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--input", choices=("trial", "constant"), default="trial",
+                    help="tension input: a varying trial-like stream (default) or 2 N on every tendon")
     args = ap.parse_args()
     if args.relay:
         return relay()
@@ -195,8 +228,10 @@ def main() -> int:
     node.create_subscription(PoseArray, robot.topics.estimate_tips, est_sink, SENSOR_QOS, raw=True)
     node.create_subscription(PoseArray, RELAY_TOPIC, relay_sink, SENSOR_QOS, raw=True)
     pub = node.create_publisher(JointState, robot.topics.tension, SENSOR_QOS)
-    template = bytearray(serialize_message(joint_state(0.0, robot.tendon_names, effort=[2.0] * robot.n_tendons)))
-    result: dict = {"bench": "live_latency", "model": model_note}
+    stream = tension_stream(args.input, 6000, robot.n_tendons, robot.limits.tension_max)
+    messages = [bytearray(serialize_message(joint_state(0.0, robot.tendon_names, effort=row))) for row in stream]
+    result: dict = {"bench": "live_latency", "model": model_note, "input": args.input,
+                    "load_before": round(os.getloadavg()[0], 2)}
     try:
         deadline = time.monotonic() + 90
         while not (pub.get_subscription_count() >= 2 and node.count_publishers(robot.topics.estimate_tips) >= 1
@@ -217,17 +252,23 @@ def main() -> int:
         phases = {}
         for name, rate, seconds in (("hz120", robot.mocap.rate, args.seconds), ("hz1000", 1000.0, args.fast_seconds)):
             print(f"[live_latency] {name}: {rate:.0f} Hz for {seconds:.0f} s ...", flush=True)
-            sent = publish_phase(pub, template, rate, seconds, threading.Event())
+            cpu0 = {who: cpu_seconds(p.pid) for who, p in procs.items()}
+            sent = publish_phase(pub, messages, rate, seconds, threading.Event())
             time.sleep(2.0)   # grace for the last messages
-            phases[name] = (rate, sent)
+            cpu = {who: (cpu_seconds(p.pid) - cpu0[who]) / max(len(sent), 1) for who, p in procs.items()}
+            phases[name] = (rate, sent, cpu)
         stop.set()
         spinner.join(2.0)
-        for name, (rate, sent) in phases.items():
+        for name, (rate, sent, cpu) in phases.items():
             est, rel = stats(sent, est_sink), stats(sent, relay_sink)
+            est["cpu_ms_per_msg"] = round(cpu["estimator"] * 1e3, 4)
+            rel["cpu_ms_per_msg"] = round(cpu["relay"] * 1e3, 4)
             entry = {"rate_hz": rate, "sent": len(sent), "estimator": est, "relay": rel}
             if "p50_ms" in est and "p50_ms" in rel:
                 entry["p50_over_relay"] = round(est["p50_ms"] / rel["p50_ms"], 2)
                 entry["p99_over_relay"] = round(est["p99_ms"] / rel["p99_ms"], 2)
+                entry["p50_minus_relay_ms"] = round(est["p50_ms"] - rel["p50_ms"], 3)
+            entry["cpu_minus_relay_ms_per_msg"] = round(est["cpu_ms_per_msg"] - rel["cpu_ms_per_msg"], 4)
             if name == "hz1000":
                 entry["estimator"].update(trend(sent, est_sink))
                 entry["relay"].update(trend(sent, relay_sink))
@@ -237,7 +278,7 @@ def main() -> int:
                 s = entry[who]
                 print(f"    {who:9s} received {s.get('received', 0):6d} drops {s.get('drops', 0):5d}  "
                       f"p50 {s.get('p50_ms', float('nan')):7.2f} ms  p99 {s.get('p99_ms', float('nan')):7.2f} ms  "
-                      f"max {s.get('max_ms', float('nan')):8.2f} ms"
+                      f"max {s.get('max_ms', float('nan')):8.2f} ms  cpu {s['cpu_ms_per_msg']:.3f} ms/msg"
                       + (f"  quarter medians {s['median_ms_first_quarter']:.1f} -> {s['median_ms_last_quarter']:.1f} ms"
                          f" (growing: {s['backlog_growing']})" if "median_ms_last_quarter" in s else ""))
     finally:
@@ -251,6 +292,7 @@ def main() -> int:
                 p.kill()
         node.destroy_node()
         rclpy.shutdown()
+    result["load_after"] = round(os.getloadavg()[0], 2)
     print(json.dumps(result))
     return 0
 

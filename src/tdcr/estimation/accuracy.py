@@ -80,6 +80,9 @@ class AccuracyMonitor:
         self.matched = 0
         self.unmatched = 0
         self._latest = -math.inf
+        # summary() is asked for by the diagnostics (10 Hz) far more often than the errors change (at
+        # mocap frames): it is cached until the error window or the counts change.
+        self._summary: AccuracySummary | None = None
 
     def reset(self) -> None:
         self._est_t.clear()
@@ -87,6 +90,7 @@ class AccuracyMonitor:
         self._pending.clear()
         self._errors.clear()
         self._latest = -math.inf
+        self._summary = None
 
     def _clock(self, stamp: float) -> None:
         # A stamp far behind everything seen means time restarted (a looping replay, a new bag):
@@ -121,6 +125,7 @@ class AccuracyMonitor:
                 break  # its nearest estimate may still come
             self._pending.popleft()
             best = pairing.nearest(self._est_t, stamp, self.tolerance)
+            self._summary = None
             if best is None:
                 self.unmatched += 1
                 continue
@@ -135,8 +140,14 @@ class AccuracyMonitor:
             del self._est_tips[:k]
         while self._errors and self._errors[0][0] < self._latest - self.window:
             self._errors.popleft()
+            self._summary = None
 
     def summary(self) -> AccuracySummary:
+        if self._summary is None:
+            self._summary = self._summarise()
+        return self._summary
+
+    def _summarise(self) -> AccuracySummary:
         segments = []
         errs = np.array([e for _, e in self._errors]).reshape(-1, len(self.segment_names))
         for k, name in enumerate(self.segment_names):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
@@ -42,12 +43,21 @@ class Estimator:
         self.rejected: Counter[str] = Counter()
         self.last_rejection: Rejection | None = None
         self._recent: deque[tuple[float, bool]] = deque()    # (arrival time, accepted)
+        self._recent_bad = 0                                  # rejections among _recent, kept as it changes
         self._inference: deque[float] = deque(maxlen=2000)   # s, recent inference times
+        # health() runs at the diagnostics' 10 Hz under the node's lock: its percentiles over 2000 samples
+        # (measured ~0.1-1 ms on this host) are recomputed at most once per `stats_period` s.
+        self.stats_period = 1.0
+        self._stats: tuple[float, dict[str, float]] | None = None   # (clock time, inference_stats())
 
     def _note(self, now: float, ok: bool) -> None:
         self._recent.append((now, ok))
+        self._recent_bad += not ok
+        self._prune(now)
+
+    def _prune(self, now: float) -> None:
         while self._recent and self._recent[0][0] < now - self.window:
-            self._recent.popleft()
+            self._recent_bad -= not self._recent.popleft()[1]
 
     def estimate(self, stamp: float, names: Sequence[str], effort: Sequence[float], *,
                  now: float) -> Estimate | Rejection:
@@ -145,16 +155,19 @@ class Estimator:
     def health(self, now: float, *, backend: str = "", model: str = "") -> Health:
         """OK while estimating; WARN when some recent inputs were rejected; ERROR when all were;
         STALE when no tension message arrived within the window."""
-        while self._recent and self._recent[0][0] < now - self.window:
-            self._recent.popleft()
-        inf = self.inference_stats()
+        self._prune(now)
+        clock = self._clock()
+        if (self._stats is None or clock - self._stats[0] >= self.stats_period
+                or math.isnan(self._stats[1]["p50"]) != (not self._inference)):   # first estimates: at once
+            self._stats = (clock, self.inference_stats())
+        inf = self._stats[1]
         values = {"model": model, "backend": backend, "received": str(self.received),
                   "estimated": str(self.estimated), "rejected": str(sum(self.rejected.values())),
                   "inference_p50_us": f"{inf['p50'] * 1e6:.1f}", "inference_p99_us": f"{inf['p99'] * 1e6:.1f}"}
         values.update({f"rejected_{k}": str(v) for k, v in sorted(self.rejected.items())})
         if self.last_rejection is not None:
             values["last_rejection"] = str(self.last_rejection)
-        bad = sum(1 for _, ok in self._recent if not ok)
+        bad = self._recent_bad
         if not self._recent:
             return Health("estimator", Health.STALE, "no tension messages", values)
         if bad == len(self._recent):

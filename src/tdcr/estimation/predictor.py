@@ -52,6 +52,7 @@ class FusedPredictor:
         self._physics = getattr(model, "physics", None)    # residual kinds: tips = physics + network
         if self._physics is not None:
             self.backend = "physics+fused-numpy"
+            self._physics.warm_up()        # kernels loaded now, not on the first live sample
 
     def __call__(self, tensions: np.ndarray, stamp: float) -> np.ndarray:
         if self._physics is not None:
@@ -126,6 +127,8 @@ class EagerPredictor:
         self._module = model.module.eval()
         self._norm = model.normaliser
         self._physics = getattr(model, "physics", None)    # residual kinds: tips = physics + network
+        if self._physics is not None:
+            self._physics.warm_up()        # kernels loaded now, not on the first live sample
         self._stride = max(1, int(getattr(model, "history_stride", 1)))
         h = int(getattr(model, "history", 0))
         # The period the model was trained with (its dataset's row spacing), else the caller's.

@@ -43,19 +43,26 @@ class PhysicsBase:
         self.twin.set_payload(kg)
 
     def one(self, tensions: np.ndarray, payload_kg: float | None = None) -> np.ndarray:
-        """(m,) -> (2, 3); tensions are clipped to the description's limits (the physics refuses < 0)."""
+        """(m,) -> (2, 3) [proximal, distal] tips; tensions are clipped to the description's limits (the
+        physics refuses < 0). Runs `DigitalTwin.tips`: the same solve as `update`, without the full state."""
         t = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)
         if payload_kg is not None and payload_kg != self.twin.payload_kg:
             self.twin.set_payload(payload_kg)
         try:
-            state = self.twin.update(t)
+            tips = self.twin.tips(t)
         except PhysicsError:
             self.twin.reset()
             try:
-                state = self.twin.update(t)
+                tips = self.twin.tips(t)
             except PhysicsError as err:
                 raise ModelError(f"the physics has no equilibrium for tensions {t.tolist()}: {err}") from err
-        return np.stack([state.proximal_tip, state.distal_tip])
+        return tips[[0, -1]]
+
+    def warm_up(self) -> None:
+        """Run one solve at rest and forget it: numba loads (or compiles) its kernels on their first call,
+        measured 0.4-1.2 s, which must not land on the first live sample. Leaves the history as reset."""
+        self.one(np.full(self.robot.n_tendons, max(0.0, self.lo)))
+        self.reset()
 
     def predict(self, tensions: np.ndarray, payload_kg: np.ndarray | float | None = None) -> np.ndarray:
         """Rows in time order (the friction state runs through them); `payload_kg` per row or one."""

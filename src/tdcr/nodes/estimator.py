@@ -131,6 +131,7 @@ class EstimatorNode(Node):
         self._raw_tips = RawPoseArray(self.frame_id)
         diameters = [d for _, d in robot.backbone_profile]
         self._sphere = max(diameters)        # marker sizes from the robot: tip spheres as the disks
+        self._total_length = robot.total_length   # once: the description's derived values are recomputed per access
         self._line = min(diameters)
         self._seen_mocap = False
         self._bad_mocap = 0
@@ -219,8 +220,12 @@ class EstimatorNode(Node):
                     self.core.skip(waited * 1e-9, now=now)
                 else:
                     live.append(msg)
-            results = self.core.estimate_batch([(from_time(m.header.stamp), m.name, m.effort) for m in live],
-                                               now=now)
+            if len(live) == 1:   # the usual case below 500 Hz: the single-sample path, no batch stacking
+                m = live[0]
+                results = [self.core.estimate(from_time(m.header.stamp), m.name, m.effort, now=now)]
+            else:
+                results = self.core.estimate_batch([(from_time(m.header.stamp), m.name, m.effort) for m in live],
+                                                   now=now)
             self._batches += 1
             self._batch_max = max(self._batch_max, len(batch))
         last = None
@@ -277,33 +282,48 @@ class EstimatorNode(Node):
         self.error_pub.publish(msg)
 
     # -- outputs ------------------------------------------------------------------------------------
+    def _marker(self, ns: str, mid: int, kind: int, rgba, scale: float, n_points: int) -> Marker:
+        m = Marker()
+        m.header.frame_id = self.frame_id
+        m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x = m.scale.y = m.scale.z = scale
+        m.color = _color(rgba)
+        m.lifetime.sec = 1          # vanish if the estimator stops
+        m.points = [Point() for _ in range(n_points)]
+        return m
+
+    def _build_markers(self, n: int) -> None:
+        """The display markers, built once: each publish only sets stamps, points and the text (building
+        rosidl Marker objects cost ~60 us a publish, measured, in the path of the next estimate)."""
+        self._m_est = self._marker("estimate", 0, Marker.SPHERE_LIST, _ESTIMATE_RGBA, self._sphere, n)
+        self._m_chord = self._marker("estimate", 1, Marker.LINE_STRIP, _ESTIMATE_RGBA, self._line, n + 1)
+        self._m_measured = self._marker("measured", 0, Marker.SPHERE_LIST, _MEASURED_RGBA, self._sphere, n)
+        self._m_text = self._marker("error", 0, Marker.TEXT_VIEW_FACING, (1.0, 1.0, 1.0, 1.0), 2 * self._sphere, 0)
+
+    @staticmethod
+    def _set_points(marker: Marker, points) -> None:
+        for dst, p in zip(marker.points, points):
+            dst.x, dst.y, dst.z = float(p[0]), float(p[1]), float(p[2])
+
     def _markers(self, stamp) -> MarkerArray:
-        arr = MarkerArray()
-
-        def marker(ns: str, mid: int, kind: int, rgba, scale: float) -> Marker:
-            m = Marker()
-            m.header.stamp = stamp
-            m.header.frame_id = self.frame_id
-            m.ns, m.id, m.type, m.action = ns, mid, kind, Marker.ADD
-            m.pose.orientation.w = 1.0
-            m.scale.x = m.scale.y = m.scale.z = scale
-            m.color = _color(rgba)
-            m.lifetime.sec = 1          # vanish if the estimator stops
-            return m
-
         tips = self._last_est.tips
-        spheres = marker("estimate", 0, Marker.SPHERE_LIST, _ESTIMATE_RGBA, self._sphere)
-        spheres.points = [_point(p) for p in tips]
-        chord = marker("estimate", 1, Marker.LINE_STRIP, _ESTIMATE_RGBA, self._line)
-        chord.points = [_point((0.0, 0.0, 0.0))] + [_point(p) for p in tips]
-        arr.markers += [spheres, chord]
+        if not hasattr(self, "_m_est"):
+            self._build_markers(len(tips))      # tips (2, 3): [proximal, distal], as the measured ones
+        arr = MarkerArray()
+        for m in (self._m_est, self._m_chord):
+            m.header.stamp = stamp
+        self._set_points(self._m_est, tips)
+        self._set_points(self._m_chord, [(0.0, 0.0, 0.0), *tips])
+        arr.markers = [self._m_est, self._m_chord]
         if self._last_measured is not None:
-            measured = marker("measured", 0, Marker.SPHERE_LIST, _MEASURED_RGBA, self._sphere)
-            measured.points = [_point(p) for p in self._last_measured]
-            arr.markers.append(measured)
+            self._m_measured.header.stamp = stamp
+            self._set_points(self._m_measured, self._last_measured)
+            arr.markers.append(self._m_measured)
             summary = self.accuracy.summary()
             if summary.segments and summary.segments[0].count:
-                text = marker("error", 0, Marker.TEXT_VIEW_FACING, (1.0, 1.0, 1.0, 1.0), 2 * self._sphere)
+                text = self._m_text
+                text.header.stamp = stamp
                 text.pose.position = _point(tips[-1] + np.array([0.0, 0.0, 3 * self._sphere]))
                 text.text = "  ".join(f"{s.name} {s.mean * 1e3:.1f} mm" for s in summary.segments if s.count)
                 arr.markers.append(text)
@@ -318,7 +338,7 @@ class EstimatorNode(Node):
                            "batch_max": str(self._batch_max)})
         if self.notes:
             est.values["notes"] = "; ".join(self.notes)
-        acc = accuracy_health(summary, total_length=self.robot.total_length, seen_mocap=self._seen_mocap)
+        acc = accuracy_health(summary, total_length=self._total_length, seen_mocap=self._seen_mocap)
         if self._bad_mocap:
             acc.values["bad_mocap_messages"] = str(self._bad_mocap)
         return [est, acc]

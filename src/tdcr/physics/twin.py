@@ -64,7 +64,8 @@ class DigitalTwin:
         self._payload = 0.0
         self.set_payload(payload_kg)
         self._shape: Shape | None = None
-        self.state: TwinState | None = None
+        self._state: TwinState | None = None
+        self._last: tuple | None = None          # (shape, tensions, friction state, time) of the last step
 
     @property
     def payload_kg(self) -> float:
@@ -90,7 +91,8 @@ class DigitalTwin:
             self.friction.reset()
             self.actuation.reset()
             self._shape = None
-            self.state = None
+            self._state = None
+            self._last = None
             self._t = None
             if creep:
                 self.creep.reset()
@@ -102,9 +104,34 @@ class DigitalTwin:
         with self._lock:
             self.creep.relax(float(seconds))
 
+    @property
+    def state(self) -> TwinState | None:
+        """The last step's full state (built on first access after `tips`, which skips it)."""
+        if self._state is None and self._last is not None:
+            self._state = self._full_state(*self._last)
+        return self._state
+
     def update(self, tensions: np.ndarray, *, t: float | None = None) -> TwinState:
         """Equilibrium for actuator-side `tensions` (m,) [N] at sample time `t` [s] (monotonic host
         clock; None: one nominal frame after the last); raises PhysicsError if none is found."""
+        tn = self._checked(tensions, t)
+        with self._lock:
+            self._step(tn, t)
+            self._state = self._full_state(*self._last)
+            return self._state
+
+    def tips(self, tensions: np.ndarray, *, t: float | None = None) -> np.ndarray:
+        """`update`'s step (same solve, same friction and creep history), returning only the segment
+        tips (n_segments, 3) [m] in tdcr_base: the live estimator's per-sample call. It skips the
+        backbone frames in tdcr_base and the tendon shortening (measured: ~40 % of a warm step's
+        Python time); `state` still builds them if asked."""
+        tn = self._checked(tensions, t)
+        with self._lock:
+            shape = self._step(tn, t)
+            self._state = None
+            return shape.positions[shape.segment_end_nodes] @ self._mount_r.T + self._mount_t
+
+    def _checked(self, tensions: np.ndarray, t: float | None) -> np.ndarray:
         if t is not None and not np.isfinite(t):
             raise PhysicsError(f"sample time must be finite, got {t}")
         tn = np.asarray(tensions, dtype=float)
@@ -113,9 +140,7 @@ class DigitalTwin:
                                f"{self.robot.tendon_names}, got shape {tn.shape}")
         if not np.isfinite(tn).all():
             raise PhysicsError(f"tensions must be finite, got {tn.tolist()}")
-        tn = np.maximum(tn, 0.0)    # a slack tendon carries no load; it cannot push
-        with self._lock:
-            return self._update(tn, t)
+        return np.maximum(tn, 0.0)    # a slack tendon carries no load; it cannot push
 
     def _clock(self, t: float | None) -> tuple[float, float]:
         """(sample time, seconds of creep since the last solve)."""
@@ -124,7 +149,8 @@ class DigitalTwin:
         now = self._t + self.frame_period if t is None else float(t)
         return now, max(0.0, now - self._t)      # a clock that steps back gives no negative creep
 
-    def _update(self, tn: np.ndarray, t: float | None) -> TwinState:
+    def _step(self, tn: np.ndarray, t: float | None) -> Shape:
+        """Solve and commit one sample (friction, actuation, creep clock); the caller holds the lock."""
         g = self.model.grid
         fr = self.friction
         now, dt = self._clock(t)
@@ -147,18 +173,22 @@ class DigitalTwin:
         self.actuation.commit(t_base)
         self._shape = shape
         self._t = now
+        self._last = (shape, tn.copy(), fstate, now)
+        return shape
+
+    def _full_state(self, shape: Shape, tn: np.ndarray, fstate: np.ndarray, now: float) -> TwinState:
+        g = self.model.grid
         rm, tm = self._mount_r, self._mount_t
         positions = shape.positions @ rm.T + tm
         rotations = np.einsum("ij,kjl->kil", rm, shape.rotations)
         tips = positions[shape.segment_end_nodes]
         knot = shape.tau[np.arange(len(tn)), g.term_sub - 1]
-        self.state = TwinState(
+        return TwinState(
             proximal_tip=tips[0].copy(), distal_tip=tips[-1].copy(), backbone=positions,
             rotations=rotations, s=shape.s, residual=shape.residual,
-            tensions=tn.copy(), knot_tensions=knot, friction_state=fstate, iterations=shape.iterations,
+            tensions=tn, knot_tensions=knot, friction_state=fstate, iterations=shape.iterations,
             time=now, tendon_shortening=self._shortening(shape),
             tip_rotations=rotations[shape.segment_end_nodes].copy())
-        return self.state
 
     def _shortening(self, shape: Shape) -> np.ndarray:
         g = self.model.grid
