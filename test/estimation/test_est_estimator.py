@@ -3,6 +3,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from est_helpers import save_model, tension_series
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health
@@ -106,3 +107,51 @@ def test_batch_one_inference_each_result_with_its_own_stamp(tmp_path, robot):
     why = est.overflow(7, now=1.0)
     assert why.code == "overflow" and est.rejected["overflow"] == 7 and est.received == total + 7
     assert est.health(1.0).values["rejected_overflow"] == "7"
+
+
+def test_health_counts_and_cached_figures_follow_the_traffic(tmp_path, robot):
+    """health() runs at 10 Hz: its rejection count is kept as traffic comes and goes, and its
+    inference percentiles are recomputed at most once per stats_period (at once for the first)."""
+    clock = [0.0]
+    pred, _ = load_predictor(save_model(tmp_path / "g.pt", robot), robot=robot, history_period=1 / 120)
+    inputs = TensionInput(robot.tendon_names, tension_min=0.0, tension_max=robot.limits.tension_max, margin=0.05)
+    est = Estimator(pred, inputs, window=1.0, clock=lambda: clock[0])
+    names = robot.tendon_names
+    rows = tension_series(30, robot)
+    assert math.isnan(float(est.health(0.0).values["inference_p50_us"]))
+    rng = np.random.default_rng(3)
+    for k, row in enumerate(rows):
+        good = rng.random() < 0.6
+        est.estimate(k * 0.1, names if good else names[:-1], row if good else row[:-1], now=k * 0.1)
+        h = est.health(k * 0.1)
+        recent = [ok for t, ok in est._recent if t >= k * 0.1 - 1.0]
+        bad = sum(not ok for ok in recent)
+        expect = Health.ERROR if bad == len(recent) else Health.WARN if bad else Health.OK
+        assert h.level == expect and est._recent_bad == bad
+    first = h.values["inference_p50_us"]
+    assert not math.isnan(float(first))                       # computed as soon as there was an estimate
+    clock[0] += 0.5
+    assert est.health(3.0).values["inference_p50_us"] == first  # within stats_period: the cached figure
+    clock[0] += 1.0
+    est._inference.append(1.0)                                # 1 s samples move the median
+    est._inference.extend([1.0] * 100)
+    assert float(est.health(3.0).values["inference_p50_us"]) == pytest.approx(1e6)
+
+
+def test_accuracy_summary_is_cached_until_the_errors_change(robot):
+    acc = AccuracyMonitor([s.name for s in robot.segments], tolerance=0.01, window=1.0)
+    tips = np.zeros((2, 3))
+    acc.add_estimate(0.0, tips)
+    acc.add_measurement(0.0, tips + 0.001)
+    acc.add_estimate(0.05, tips)                              # resolves the measurement
+    first = acc.summary()
+    assert acc.summary() is first and first.matched == 1
+    acc.add_estimate(0.06, tips)                              # no new pair: same summary
+    assert acc.summary() is first
+    acc.add_measurement(0.06, tips + 0.003)
+    acc.add_estimate(0.1, tips)
+    second = acc.summary()
+    assert second is not first and second.matched == 2
+    assert second.segments[0].max == pytest.approx(0.003 * math.sqrt(3))
+    acc.add_estimate(5.0, tips)                               # the window moves past both errors
+    assert acc.summary().segments[0].count == 0

@@ -105,3 +105,23 @@ def test_residual_physics_hangs_the_trial_payload_offline_and_live(tmp_path):
     live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
     live.set_payload(0.02)
     np.testing.assert_allclose(np.stack([live(row, k / 120) for k, row in enumerate(t)]), loaded + net, atol=1e-6)
+
+
+def test_live_predictor_warms_the_physics_up_and_forgets_it(tmp_path):
+    """load_predictor runs one physics solve (numba loads its kernels on the first call, 0.4-1.2 s
+    measured, which must not land on the first live sample) and resets the history afterwards: the
+    live estimates equal those of a physics that never saw the warm-up solve."""
+    from tdcr.learning.physics_base import PhysicsBase
+    from tdcr.physics import cosserat
+
+    robot = load_robot()
+    path, module, norm = _residual_artefact(tmp_path, robot, robot)
+    live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
+    assert cosserat.equilibrium.signatures                  # compiled / loaded at load, not on the first sample
+    assert live._physics.twin.state is None                 # the warm-up solve is forgotten
+    t = 0.3 + np.outer(np.sin(np.linspace(0, np.pi, 12)) ** 2, [3.0, 0.1, 0.1, 2.0, 0.1, 2.0])
+    fresh = PhysicsBase(robot)
+    with torch.no_grad():
+        net = norm.denormalise_output(module(torch.as_tensor(norm.normalise_input(t))).double().numpy())
+    np.testing.assert_allclose(np.stack([live(row, k / 120) for k, row in enumerate(t)]), fresh.predict(t) + net,
+                               atol=1e-6)
