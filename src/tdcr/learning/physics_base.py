@@ -45,7 +45,8 @@ class PhysicsBase:
     def one(self, tensions: np.ndarray, payload_kg: float | None = None) -> np.ndarray:
         """(m,) -> (2, 3) [proximal, distal] tips; tensions are clipped to the description's limits (the
         physics refuses < 0). Runs `DigitalTwin.tips`: the same solve as `update`, without the full state."""
-        t = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)
+        # maximum + minimum: np.clip costs several times more on a (6,) array (measured)
+        t = np.minimum(np.maximum(np.asarray(tensions, dtype=float), max(0.0, self.lo)), self.hi)
         if payload_kg is not None and payload_kg != self.twin.payload_kg:
             self.twin.set_payload(payload_kg)
         try:

@@ -26,6 +26,8 @@ shape before the step (the kernel decides on its first chord pass, so the fixed 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 PULL = 1
@@ -119,7 +121,8 @@ class TendonFriction:
         if self.tau is None:
             return np.zeros(len(tau), dtype=int)
         d = np.asarray(tau)[:, 0] - self.tau[:, 0]
-        return np.where(d > 1e-9, PULL, np.where(d < -1e-9, RELEASE, STICK)).astype(int)
+        # PULL = 1, RELEASE = -1, STICK = 0: one subtraction of two masks instead of nested where
+        return (d > 1e-9).astype(int) - (d < -1e-9)
 
     def commit(self, tau: np.ndarray, state: np.ndarray) -> None:
         self.tau = np.array(tau, dtype=float)
@@ -155,10 +158,11 @@ class ActuationFriction:
         t = np.asarray(tensions, dtype=float)
         if not self.active or self.tau is None:
             return t.copy()             # no history: relaxed, the routing carries the measured tension
-        hi_s = t * np.exp(self.mu_static * self.wrap)
-        lo_s = t * np.exp(-self.mu_static * self.wrap)
-        return np.where(self.tau > hi_s, t * np.exp(self.mu * self.wrap),
-                        np.where(self.tau < lo_s, t * np.exp(-self.mu * self.wrap), self.tau))
+        # math.exp on the scalar coefficients: four numpy exps a sample were a third of this call's time
+        hi_s = t * math.exp(self.mu_static * self.wrap)
+        lo_s = t * math.exp(-self.mu_static * self.wrap)
+        return np.where(self.tau > hi_s, t * math.exp(self.mu * self.wrap),
+                        np.where(self.tau < lo_s, t * math.exp(-self.mu * self.wrap), self.tau))
 
     def commit(self, tau: np.ndarray) -> None:
         self.tau = np.array(tau, dtype=float)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -89,6 +91,7 @@ class StaticModel:
         self._jac_valid = False
         self.last_status = cosserat.STATUS_OK
         self._uv = np.zeros((len(g.hs), 2))      # viscous curvature per step (creep state, twin.py)
+        self._uv_set = False                      # _uv holds a creep state (else it is all zero)
         self._mu_s = 0.0
 
     @property
@@ -111,8 +114,9 @@ class StaticModel:
 
     def _tolerance(self, t_act: np.ndarray, ftip: np.ndarray, mtip: np.ndarray) -> float:
         g = self.grid
-        scale = (float(t_act @ self._r) + float(np.linalg.norm(ftip)) * g.length
-                 + g.total_mass * float(np.linalg.norm(g.gravity)) * g.length + float(np.linalg.norm(mtip)))
+        # math.hypot on the 3-vectors: np.linalg.norm's overhead was most of this per-solve call
+        scale = (float(t_act @ self._r) + math.hypot(*ftip) * g.length
+                 + g.total_mass * math.hypot(*g.gravity) * g.length + math.hypot(*mtip))
         return ATOL + RTOL * scale
 
     def solve(self, tensions: np.ndarray, *, payload_kg: float = 0.0, tip_force: np.ndarray | None = None,
@@ -133,8 +137,11 @@ class StaticModel:
             raise PhysicsError(f"the static friction coefficient ({mu_s}) must not be below the kinetic one ({mu})")
         self._mu_s = mu_s
         if viscous_curvature is None:
-            self._uv[:] = 0.0
+            if self._uv_set:
+                self._uv[:] = 0.0
+                self._uv_set = False
         else:
+            self._uv_set = True
             uv = np.asarray(viscous_curvature, dtype=float)
             if uv.shape != self._uv.shape or not np.isfinite(uv).all():
                 raise PhysicsError(f"viscous_curvature must be finite of shape {self._uv.shape}, got {uv.shape}")
@@ -146,14 +153,16 @@ class StaticModel:
             raise PhysicsError(f"tendon tensions must be finite and >= 0 N (a tendon cannot push), got {t.tolist()}")
         if not np.isfinite(payload_kg) or payload_kg < 0:
             raise PhysicsError(f"payload must be a finite mass >= 0 kg, got {payload_kg}")
-        ftip = np.zeros(3) if tip_force is None else np.asarray(tip_force, dtype=float).reshape(3)
-        mtip = np.zeros(3) if tip_moment is None else np.asarray(tip_moment, dtype=float).reshape(3)
-        if not (np.isfinite(ftip).all() and np.isfinite(mtip).all()):
-            raise PhysicsError(f"tip force/moment must be finite, got {ftip.tolist()} / {mtip.tolist()}")
-        # Loads are given in tdcr_base; the rod is solved in its own (mounted) frame.
-        ftip = self._mount_rt @ ftip
-        mtip = self._mount_rt @ mtip
-        ftip = ftip + payload_kg * self.grid.gravity
+        if tip_force is None and tip_moment is None:       # the live case: only the payload's weight
+            ftip, mtip = payload_kg * self.grid.gravity, np.zeros(3)
+        else:
+            ftip = np.zeros(3) if tip_force is None else np.asarray(tip_force, dtype=float).reshape(3)
+            mtip = np.zeros(3) if tip_moment is None else np.asarray(tip_moment, dtype=float).reshape(3)
+            if not (np.isfinite(ftip).all() and np.isfinite(mtip).all()):
+                raise PhysicsError(f"tip force/moment must be finite, got {ftip.tolist()} / {mtip.tolist()}")
+            # Loads are given in tdcr_base; the rod is solved in its own (mounted) frame.
+            ftip = self._mount_rt @ ftip + payload_kg * self.grid.gravity
+            mtip = self._mount_rt @ mtip
         prev = np.repeat(t[:, None], self.n_sub, axis=1) if tau_prev is None else np.asarray(tau_prev, float)
         tol = self._tolerance(t, ftip, mtip)
         if warm is not None:
