@@ -147,7 +147,8 @@ def tension_stream(kind: str, n: int, tendons: int, high: float, *, seed: int = 
     c[0], c[tendons // 2] = 0.7 * high, 0.55 * high        # one proximal and one distal tendon: a C
     sh = np.zeros(tendons)
     sh[1], sh[tendons - 2] = 0.6 * high, 0.7 * high         # opposite sides: an S
-    walk = np.abs(np.cumsum(rng.normal(0.0, 0.02 * high, (n - 2 * third, tendons)), axis=0)) % (0.9 * high)
+    # ~25 mN per sample: at 120 Hz a tendon moves ~0.3 N/s rms, a trial's pace (0 -> peak in seconds)
+    walk = np.abs(np.cumsum(rng.normal(0.0, 0.005 * high, (n - 2 * third, tendons)), axis=0)) % (0.9 * high)
     out = np.concatenate([0.3 + np.outer(up, c), 0.3 + np.outer(up, sh), walk])
     return np.clip(out + rng.normal(0.0, 0.004, out.shape), 0.0, high)   # load-cell noise ~4 mN
 
