@@ -25,8 +25,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 HERE = Path(__file__).resolve()
 sys.path.insert(0, str(HERE.parent))
 
@@ -95,11 +93,11 @@ def _stages(node) -> dict[str, list[int]]:
 
 def child(which: str, model: str, messages: int, gap: float, kind: str, skip: int) -> dict:
     import rclpy
+    from live_latency import tension_stream
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from live_latency import tension_stream
     from tdcr.description import load_robot
     from tdcr.nodes.common import SENSOR_QOS, joint_state
     from tdcr.nodes.runner import share_interpreter_lock
@@ -176,7 +174,7 @@ def main() -> int:
         out = subprocess.run([sys.executable, str(HERE), "--child", which, "--model", args.model, "--messages",
                               str(args.messages), "--gap", str(args.gap), "--input", args.input,
                               "--skip", str(args.skip)],
-                             env=env, capture_output=True, text=True, timeout=600)
+                             env=env, capture_output=True, text=True, timeout=600, check=False)
         if out.returncode != 0:
             raise SystemExit(f"{which} failed:\n{out.stderr[-2000:]}")
         result[which] = json.loads(out.stdout.strip().splitlines()[-1])

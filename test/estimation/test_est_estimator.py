@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 import pytest
-
 from est_helpers import save_model, tension_series
+
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health
 from tdcr.estimation.predictor import load_predictor
 from tdcr.interfaces import Health
