@@ -60,10 +60,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="fit on the training part of this split only (seed --seed), so `tdcr evaluate --model "
                         "physics --split ...` judges it on samples it never saw")
     c.add_argument("--max-evaluations", type=int, default=400, help="residual evaluations (K solves each)")
-    c.add_argument("--friction-trials", type=int, default=8,
-                   help="whole trials the friction stage fits (0: keep the description's friction)")
+    c.add_argument("--friction-trials", type=_count_or_all, default=None, metavar="N|all",
+                   help="whole trials the friction and joint stages fit (default all; 0: keep the "
+                        "description's friction)")
     c.add_argument("--friction-evaluations", type=int, default=60, help="residual evaluations of the friction stage")
-    c.add_argument("--joint-evaluations", type=int, default=250,
+    c.add_argument("--joint-evaluations", type=int, default=600,
                    help="evaluations of the last stage, statics and friction together over whole trials (0: skip)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_calibrate)
@@ -299,6 +300,19 @@ def _evaluate_prbm(args: argparse.Namespace, robot, ds) -> int:
     return 0
 
 
+def _count_or_all(text: str) -> int | None:
+    """argparse type: a count >= 0, or "all" (None)."""
+    if text.strip().lower() == "all":
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a count or 'all', got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a count >= 0 or 'all', got {n}")
+    return n
+
+
 def _load_physics(path: str | None):
     if not path:
         return None
@@ -324,7 +338,7 @@ def _calibrate(args: argparse.Namespace) -> int:
                          joint_evaluations=args.joint_evaluations, progress=progress,
                          log=lambda line: print(line, file=sys.stderr))
     i = res.info
-    friction = i.get("friction") if args.friction_trials > 0 else None
+    friction = i.get("friction") if args.friction_trials is None or args.friction_trials > 0 else None
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fr_text = (f" Friction over {len(friction['trials'])} trials {friction['start_mean_tip_error_mm']:.2f} -> "

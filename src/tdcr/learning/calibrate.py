@@ -13,6 +13,13 @@ the residual kinds run) reproduces the measured tips:
    (`tendons.actuation_wrap_deg`), on whole trials run in time order through the twin physics
    (tdcr.learning.physics_base): friction lives in the loading history, which single samples do
    not have.
+3. Both together (`calibrate_friction(..., statics=True)`) over the same trials.
+
+Stages 2 and 3 fit EVERY trial of the dataset by default (each thinned in time): each paper trial
+pulls along one direction, so a tendon's hole angle and pitch radius are seen only by the few trials
+that pull near it. Fitted on 8 trials (the default until 2026-12-15) the distal tendon d1 of the
+realistic twin's as-built robot came out 9.8 deg and 1.3 mm off, and the calibrated physics was 16 mm
+off on the demo's C-shape towards it (docs/models.md, "The demo's 3 mm").
 
 Both use scipy.optimize.least_squares (trust-region reflective, bounded, finite-difference
 Jacobian). The result is a full description (YAML) that `load_robot(path)` reads, with the figures.
@@ -180,8 +187,9 @@ def with_friction(robot: RobotDescription, mu: float, ratio: float, wrap_deg: fl
     return type(robot).model_validate(data)
 
 
-def pick_trials(ds: TipDataset, k: int, seed: int) -> list[str]:
-    """k trials spread over the dataset's shapes and payloads (round robin over those groups)."""
+def pick_trials(ds: TipDataset, k: int | None, seed: int) -> list[str]:
+    """k trials spread over the dataset's shapes and payloads (round robin over those groups); None: all."""
+    k = len(ds.trials) if k is None else k
     rng = np.random.default_rng(seed)
     groups: dict[tuple, list[str]] = {}
     for t in rng.permutation(ds.trials):
@@ -195,10 +203,11 @@ def pick_trials(ds: TipDataset, k: int, seed: int) -> list[str]:
     return out
 
 
-def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int = 8, rows_per_trial: int = 120,
+def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int | None = None, rows_per_trial: int = 120,
                        seed: int = 0, max_evaluations: int = 60, progress: bool = False,
                        statics: bool = False) -> CalibrationResult:
-    """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds`;
+    """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds` (`trials`
+    of them, spread over shapes and payloads; None: every trial), each thinned to `rows_per_trial`;
     `statics=True` refines the statics parameters together with it (stage 3: single samples bias the
     statics, since each was pulled or released under friction)."""
     from scipy.optimize import least_squares
@@ -284,21 +293,28 @@ def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int =
     return CalibrationResult(robot_of(res.x * unit), info)
 
 
+# Rows per trial of the friction and joint stages over every trial (36 training trials of the paper
+# campaign: 4320 and 1080 rows per evaluation, about 1.3 and 0.35 s)
+FRICTION_ROWS_PER_TRIAL = 120
+JOINT_ROWS_PER_TRIAL = 30
+
+
 def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, samples: int = 40,
-                   statics_evaluations: int = 400, friction_trials: int = 8, friction_evaluations: int = 60,
-                   joint_evaluations: int = 250, progress: bool = False,
+                   statics_evaluations: int = 400, friction_trials: int | None = None, friction_evaluations: int = 60,
+                   joint_evaluations: int = 600, progress: bool = False,
                    log=None) -> CalibrationResult:
-    """The three stages (module docstring) in order; `log(str)` gets one line per stage."""
+    """The three stages (module docstring) in order; `log(str)` gets one line per stage.
+    `friction_trials`: how many whole trials stages 2 and 3 fit (None: all; 0: skip both)."""
     res = calibrate_statics(robot, ds, samples=samples, seed=seed, max_evaluations=statics_evaluations,
                             progress=progress)
     i = res.info
     if log:
         log(f"statics: mean tip error {i['start_mean_tip_error_mm']:.2f} -> {i['fitted_mean_tip_error_mm']:.2f} mm "
             f"on {i['samples']} samples, {i['evaluations']} evaluations, {i['seconds']:.0f} s")
-    if friction_trials <= 0:
+    if friction_trials is not None and friction_trials <= 0:
         return res
-    fr = calibrate_friction(res.robot, ds, trials=friction_trials, seed=seed, max_evaluations=friction_evaluations,
-                            progress=progress)
+    fr = calibrate_friction(res.robot, ds, trials=friction_trials, rows_per_trial=FRICTION_ROWS_PER_TRIAL,
+                            seed=seed, max_evaluations=friction_evaluations, progress=progress)
     friction = fr.info
     if log:
         p = fr.info["parameters"]
@@ -308,7 +324,7 @@ def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, sa
             f"{p['actuation_wrap_deg']:.1f} deg), {fr.info['evaluations']} evaluations, {fr.info['seconds']:.0f} s")
     out = fr.robot
     if joint_evaluations > 0:
-        jt = calibrate_friction(fr.robot, ds, trials=friction_trials, rows_per_trial=60, seed=seed,
+        jt = calibrate_friction(fr.robot, ds, trials=friction_trials, rows_per_trial=JOINT_ROWS_PER_TRIAL, seed=seed,
                                 max_evaluations=joint_evaluations, progress=progress, statics=True)
         if log:
             log(f"statics + friction over the same trials: {jt.info['start_mean_tip_error_mm']:.2f} -> "
