@@ -1,6 +1,6 @@
 """`tdcr demo` as a benchmark: the main job on the emulated rig, end to end, under a wall-time limit.
 
-    python bench/demo_run.py [--campaign demo]
+    python bench/demo_run.py [--campaign demo] [--model models/gaanet.pt]
 
 Runs the demo (stack up, a C- and an S-shape trial recorded and estimated live, QA, offline error) and
 passes its figures through: synchronised pairs, live error at the end of each trial, offline error of
@@ -19,11 +19,14 @@ import time
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--campaign", default="demo")
+    ap.add_argument("--model", default=None, help="model the demo estimates with (default models/gaanet.pt)")
     args = ap.parse_args()
     name = f"bench-demo-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "tdcr", "demo", "--campaign", args.campaign, "--name", name],
-                          capture_output=True, text=True)
+    cmd = [sys.executable, "-m", "tdcr", "demo", "--campaign", args.campaign, "--name", name]
+    if args.model:
+        cmd += ["--model", args.model]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
     sys.stderr.write(proc.stdout[-3000:])
     figures = None
     for line in reversed(proc.stdout.strip().splitlines()):
