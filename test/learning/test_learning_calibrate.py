@@ -69,3 +69,40 @@ def test_calibrate_friction_fits_the_loading_history():
     assert i["start_mean_tip_error_mm"] > 2.0
     assert i["fitted_mean_tip_error_mm"] < 0.25 * i["start_mean_tip_error_mm"]
     assert res.robot.tendons.actuation_wrap_deg > 10.0          # the path the load cells do not see
+
+
+def test_friction_and_joint_stages_fit_every_trial_by_default():
+    """Each paper trial pulls along one direction, so a tendon's hole is seen by the few trials that
+    pull near it: fitted on 8 of 36 trials the realistic twin's d1 came out 9.8 deg off (docs/models.md,
+    "The demo's 3 mm"). The default is now every trial; a count still picks that many, spread over
+    shapes and payloads; the CLI takes `all`."""
+    import argparse
+
+    import pytest
+
+    from tdcr.cli.learn import _count_or_all
+    from tdcr.learning.calibrate import calibrate_friction, pick_trials
+
+    nominal = load_robot()
+    n_trials, rows = 12, 10
+    t = np.full((n_trials * rows, 6), 0.3)
+    for k in range(n_trials):
+        t[k * rows:(k + 1) * rows, k % 6] = np.linspace(0.3, 2.0, rows)
+    trial = np.repeat([f"t{k:02d}" for k in range(n_trials)], rows)
+    shape = np.where(np.arange(n_trials * rows) // rows % 2 == 0, "C", "S")
+    payload = np.where(np.arange(n_trials * rows) // rows % 3 == 0, 10.0, 0.0)
+    model = StaticModel(nominal)
+    tips = np.stack([model.to_base(model.solve(row).tips[:2]) for row in t])
+    ds = TipDataset(time=np.arange(len(t)) / 120, tensions=t, tips=tips, trial_id=trial, shape=shape,
+                    payload_g=payload, tendon_names=list(nominal.tendon_names), meta={})
+    assert sorted(pick_trials(ds, None, seed=0)) == sorted(ds.trials)
+    few = pick_trials(ds, 4, seed=0)
+    assert len(few) == 4 and len({(shape[trial == f][0], payload[trial == f][0] > 0) for f in few}) == 4
+    res = calibrate_friction(nominal, ds, max_evaluations=1)          # one evaluation: only which trials
+    assert sorted(res.info["trials"]) == sorted(ds.trials)
+    assert res.info["samples"] == len(ds)
+    assert _count_or_all("all") is None and _count_or_all("8") == 8 and _count_or_all("0") == 0
+    with pytest.raises(argparse.ArgumentTypeError):
+        _count_or_all("-1")
+    with pytest.raises(argparse.ArgumentTypeError):
+        _count_or_all("some")
