@@ -105,3 +105,36 @@ def test_residual_physics_hangs_the_trial_payload_offline_and_live(tmp_path):
     live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
     live.set_payload(0.02)
     np.testing.assert_allclose(np.stack([live(row, k / 120) for k, row in enumerate(t)]), loaded + net, atol=1e-6)
+
+
+def test_creeping_physics_relaxes_by_the_sample_time_offline_and_live(tmp_path):
+    """A description with creep (material.prony, `tdcr calibrate --creep`) relaxes by the samples'
+    times: a held pull bends further after 3 s than after 0.1 s, the same whether 240 or 120 samples
+    per second fell in between (without the times, one call was one 1/120 s frame: at 240 Hz the
+    twin crept twice as fast), and the live predictor passes each stamp."""
+    from tdcr.learning.calibrate import with_creep
+    from tdcr.learning.physics_base import PhysicsBase
+
+    robot = load_robot()
+    creeping = with_creep(_frictionless(robot), 0.3, 1.0)
+    held = np.array([3.3, 0.3, 0.3, 0.3, 0.3, 0.3])
+
+    def distal_after(times):
+        base = PhysicsBase(creeping)
+        return base.predict(np.repeat(held[None], len(times), 0), times=np.asarray(times))[-1, 1]
+
+    elastic = PhysicsBase(_frictionless(robot)).one(held)[1]
+    early = distal_after([0.0, 0.1])
+    late_fine = distal_after(np.arange(0.0, 3.0 + 1e-9, 1 / 240))          # 721 samples (the DAQ's rate)
+    late_coarse = distal_after(np.arange(0.0, 3.0 + 1e-9, 1 / 120))        # 361 samples (the mocap's)
+    assert np.linalg.norm(early - elastic) < 2e-3                      # little creep within 0.1 s
+    assert np.linalg.norm(late_fine - elastic) > 5e-3                  # 30 % relaxing over ~1 s: mm
+    assert np.linalg.norm(late_fine - late_coarse) < 5e-4              # the time decides, not the count
+    path, _module, _norm = _residual_artefact(tmp_path, robot, creeping)
+    model = load_model(path, robot=robot)
+    live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
+    stamps = np.arange(0.0, 3.0 + 1e-9, 1 / 240)
+    net = model.predict(held[None], physics_tips=np.zeros((1, 2, 3)))[0]
+    for s in stamps:
+        out = live(held, float(s))
+    assert np.linalg.norm(out[1] - net[1] - late_fine) < 5e-4

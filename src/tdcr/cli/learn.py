@@ -66,6 +66,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--friction-evaluations", type=int, default=60, help="residual evaluations of the friction stage")
     c.add_argument("--joint-evaluations", type=int, default=600,
                    help="evaluations of the last stage, statics and friction together over whole trials (0: skip)")
+    c.add_argument("--creep", action="store_true",
+                   help="the last stage also fits one Prony term of the backbone's creep (material.prony)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_calibrate)
 
@@ -335,7 +337,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     progress = not args.quiet and sys.stderr.isatty()
     res = calibrate_twin(robot, ds, seed=args.seed, samples=args.samples, statics_evaluations=args.max_evaluations,
                          friction_trials=args.friction_trials, friction_evaluations=args.friction_evaluations,
-                         joint_evaluations=args.joint_evaluations, progress=progress,
+                         joint_evaluations=args.joint_evaluations, creep=args.creep, progress=progress,
                          log=lambda line: print(line, file=sys.stderr))
     i = res.info
     friction = i.get("friction") if args.friction_trials is None or args.friction_trials > 0 else None

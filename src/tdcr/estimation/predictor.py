@@ -54,8 +54,8 @@ class FusedPredictor:
             self.backend = "physics+fused-numpy"
 
     def __call__(self, tensions: np.ndarray, stamp: float) -> np.ndarray:
-        if self._physics is not None:
-            return self._net(tensions) + self._physics.one(tensions)
+        if self._physics is not None:      # the stamp: a creeping physics relaxes by the sample time
+            return self._net(tensions) + self._physics.one(tensions, t=stamp)
         return self._net(tensions)
 
     def set_payload(self, kg: float) -> None:
@@ -65,7 +65,7 @@ class FusedPredictor:
         """Batch: the fused path row by row (a static map: stamps do not matter)."""
         t = _batch(tensions, len(self.tendon_names))
         out = self._net.predict(t).reshape(len(t), 2, 3)
-        return out + self._physics.predict(t) if self._physics is not None else out
+        return out + self._physics.predict(t, times=stamps) if self._physics is not None else out
 
 
 class TensionHistory:
@@ -144,7 +144,7 @@ class EagerPredictor:
         with torch.inference_mode():
             y = self._module(x, past)
         out = self._norm.denormalise_output(y.double().cpu().numpy())[0]                   # (2, 3) m
-        return out + self._physics.one(tensions) if self._physics is not None else out
+        return out + self._physics.one(tensions, t=stamp) if self._physics is not None else out
 
     def predict(self, tensions: np.ndarray, stamps: np.ndarray | None = None) -> np.ndarray:
         """Batch in one module call; a hysteresis model's history advances through the batch in order
@@ -165,7 +165,7 @@ class EagerPredictor:
         with torch.inference_mode():
             y = self._module(x, past)
         out = self._norm.denormalise_output(y.double().cpu().numpy())                      # (N, 2, 3) m
-        return out + self._physics.predict(t) if self._physics is not None else out
+        return out + self._physics.predict(t, times=stamps) if self._physics is not None else out
 
     def set_payload(self, kg: float) -> None:
         set_payload(self._physics, kg)

@@ -187,6 +187,22 @@ def with_friction(robot: RobotDescription, mu: float, ratio: float, wrap_deg: fl
     return type(robot).model_validate(data)
 
 
+# Creep (ours, optional: `creep=True`): one Prony term E(t) = E0 (1 - f (1 - exp(-t / tau))) of the
+# backbone (material.prony), fitted with the statics and friction over whole trials. A trial lasts
+# 1-2 s and each starts from rest, so only a retardation within about 0.3-30 s shows in it; slower
+# relaxation stays in the moduli.
+CREEP_FRACTION = (1e-3, 0.5)
+CREEP_TAU_S = (0.3, 30.0)
+CREEP_START = (0.1, 3.0)             # fraction, tau [s]: a printed TPU's order of magnitude
+
+
+def with_creep(robot: RobotDescription, fraction: float, tau: float) -> RobotDescription:
+    """The description with one Prony term (fraction, tau [s]) as its backbone's creep."""
+    data = robot.model_dump(mode="json")
+    data["material"]["prony"] = [{"fraction": float(fraction), "tau": float(tau)}]
+    return type(robot).model_validate(data)
+
+
 def pick_trials(ds: TipDataset, k: int | None, seed: int) -> list[str]:
     """k trials spread over the dataset's shapes and payloads (round robin over those groups); None: all."""
     k = len(ds.trials) if k is None else k
@@ -205,11 +221,12 @@ def pick_trials(ds: TipDataset, k: int | None, seed: int) -> list[str]:
 
 def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int | None = None, rows_per_trial: int = 120,
                        seed: int = 0, max_evaluations: int = 60, progress: bool = False,
-                       statics: bool = False) -> CalibrationResult:
+                       statics: bool = False, creep: bool = False) -> CalibrationResult:
     """Fit the friction of `robot` (see the module docstring, stage 2) to whole trials of `ds` (`trials`
     of them, spread over shapes and payloads; None: every trial), each thinned to `rows_per_trial`;
     `statics=True` refines the statics parameters together with it (stage 3: single samples bias the
-    statics, since each was pulled or released under friction)."""
+    statics, since each was pulled or released under friction); `creep=True` fits one Prony term of the
+    backbone with them (CREEP_*; the samples' times drive it)."""
     from scipy.optimize import least_squares
 
     from tdcr.learning.physics_base import physics_by_trial
@@ -263,7 +280,20 @@ def calibrate_friction(robot: RobotDescription, ds: TipDataset, *, trials: int |
         names = _names(robot) + ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
 
         def robot_of(x: np.ndarray) -> RobotDescription:
-            return with_friction(apply(robot, x[:len(s0)]), *x[len(s0):])
+            out = with_friction(apply(robot, x[:len(s0)]), *x[len(s0):len(s0) + 3])
+            return with_creep(out, x[-2], 10.0 ** x[-1]) if creep else out
+
+        if creep:
+            prony = robot.material.prony
+            c0 = (np.array([prony[0].fraction, math.log10(prony[0].tau)]) if prony
+                  else np.array([CREEP_START[0], math.log10(CREEP_START[1])]))
+            c_lo = np.array([CREEP_FRACTION[0], math.log10(CREEP_TAU_S[0])])
+            c_hi = np.array([CREEP_FRACTION[1], math.log10(CREEP_TAU_S[1])])
+            c0 = np.clip(c0, c_lo, c_hi)
+            c_unit = np.array([0.05, 0.2])
+            x0, unit = np.concatenate([x0, c0]), np.concatenate([unit, c_unit])
+            lo, hi = np.concatenate([lo, c_lo / c_unit]), np.concatenate([hi, c_hi / c_unit])
+            names = names + ["creep_fraction", "creep_log10_tau_s"]
     else:
         x0, unit, lo, hi = f0, f_unit, f_lo / f_unit, f_hi / f_unit
         names = ["friction_coefficient", "static_ratio", "actuation_wrap_deg"]
@@ -301,10 +331,11 @@ JOINT_ROWS_PER_TRIAL = 30
 
 def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, samples: int = 40,
                    statics_evaluations: int = 400, friction_trials: int | None = None, friction_evaluations: int = 60,
-                   joint_evaluations: int = 600, progress: bool = False,
+                   joint_evaluations: int = 600, creep: bool = False, progress: bool = False,
                    log=None) -> CalibrationResult:
     """The three stages (module docstring) in order; `log(str)` gets one line per stage.
-    `friction_trials`: how many whole trials stages 2 and 3 fit (None: all; 0: skip both)."""
+    `friction_trials`: how many whole trials stages 2 and 3 fit (None: all; 0: skip both);
+    `creep`: stage 3 also fits one Prony term of the backbone (with_creep)."""
     res = calibrate_statics(robot, ds, samples=samples, seed=seed, max_evaluations=statics_evaluations,
                             progress=progress)
     i = res.info
@@ -325,7 +356,7 @@ def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, sa
     out = fr.robot
     if joint_evaluations > 0:
         jt = calibrate_friction(fr.robot, ds, trials=friction_trials, rows_per_trial=JOINT_ROWS_PER_TRIAL, seed=seed,
-                                max_evaluations=joint_evaluations, progress=progress, statics=True)
+                                max_evaluations=joint_evaluations, progress=progress, statics=True, creep=creep)
         if log:
             log(f"statics + friction over the same trials: {jt.info['start_mean_tip_error_mm']:.2f} -> "
                 f"{jt.info['fitted_mean_tip_error_mm']:.2f} mm, {jt.info['evaluations']} evaluations, "

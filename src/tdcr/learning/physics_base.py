@@ -11,6 +11,10 @@ path (`tendons.friction_coefficient`, `static_friction_coefficient`, `actuation_
 come in time order, as they do live. Tips are in tdcr_base, through the description's base mount.
 `reset()` forgets the history (a new trial offline: the campaign starts every trial from rest).
 A failed warm solve is retried from rest; one that fails from rest too is a ModelError.
+
+A description with creep (`material.prony`, which `tdcr calibrate --creep` fits) relaxes in time: each
+sample then needs its time `t` [s] (offline the dataset's `time`, live the tension stamp), else the
+twin advances one mocap frame per call, which is wrong at any other rate (the DAQ's 240 Hz live).
 """
 
 from __future__ import annotations
@@ -42,29 +46,42 @@ class PhysicsBase:
         """The payload at the tip from now on (live: the trial's, from /tdcr/trial/event)."""
         self.twin.set_payload(kg)
 
-    def one(self, tensions: np.ndarray, payload_kg: float | None = None) -> np.ndarray:
-        """(m,) -> (2, 3); tensions are clipped to the description's limits (the physics refuses < 0)."""
-        t = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)
+    @property
+    def time_dependent(self) -> bool:
+        """True when the description creeps (then every sample needs its time)."""
+        return self.twin.time_dependent
+
+    def one(self, tensions: np.ndarray, payload_kg: float | None = None, t: float | None = None) -> np.ndarray:
+        """(m,) -> (2, 3); tensions are clipped to the description's limits (the physics refuses < 0);
+        `t` [s]: the sample's time (a creeping description relaxes by it; ignored otherwise)."""
+        tens = np.clip(np.asarray(tensions, dtype=float), max(0.0, self.lo), self.hi)
         if payload_kg is not None and payload_kg != self.twin.payload_kg:
             self.twin.set_payload(payload_kg)
+        when = None if t is None else float(t)
         try:
-            state = self.twin.update(t)
+            state = self.twin.update(tens, t=when)
         except PhysicsError:
             self.twin.reset()
             try:
-                state = self.twin.update(t)
+                state = self.twin.update(tens, t=when)
             except PhysicsError as err:
-                raise ModelError(f"the physics has no equilibrium for tensions {t.tolist()}: {err}") from err
+                raise ModelError(f"the physics has no equilibrium for tensions {tens.tolist()}: {err}") from err
         return np.stack([state.proximal_tip, state.distal_tip])
 
-    def predict(self, tensions: np.ndarray, payload_kg: np.ndarray | float | None = None) -> np.ndarray:
-        """Rows in time order (the friction state runs through them); `payload_kg` per row or one."""
+    def predict(self, tensions: np.ndarray, payload_kg: np.ndarray | float | None = None,
+                times: np.ndarray | None = None) -> np.ndarray:
+        """Rows in time order (the friction state runs through them); `payload_kg` per row or one;
+        `times` (N,) s per row (a creeping description needs them)."""
         t = np.asarray(tensions, dtype=float)
         if not len(t):
             return np.empty((0, 2, 3))
         pay = (np.broadcast_to(np.asarray(payload_kg, dtype=float), (len(t),))
                if payload_kg is not None else [None] * len(t))
-        return np.stack([self.one(row, None if p is None else float(p)) for row, p in zip(t, pay)])
+        if times is not None and len(times) != len(t):
+            raise ModelError(f"{len(times)} times for {len(t)} rows")
+        when = [None] * len(t) if times is None else np.asarray(times, dtype=float)
+        return np.stack([self.one(row, None if p is None else float(p), None if w is None else float(w))
+                         for row, p, w in zip(t, pay, when)])
 
 
 def physics_by_trial(robot: RobotDescription, tensions: np.ndarray, trial_id: np.ndarray, time: np.ndarray,
@@ -76,5 +93,5 @@ def physics_by_trial(robot: RobotDescription, tensions: np.ndarray, trial_id: np
         idx = np.flatnonzero(trial_id == trial)
         idx = idx[np.argsort(time[idx], kind="stable")]
         base.reset()
-        out[idx] = base.predict(tensions[idx], None if payload_kg is None else payload_kg[idx])
+        out[idx] = base.predict(tensions[idx], None if payload_kg is None else payload_kg[idx], time[idx])
     return out
