@@ -106,3 +106,33 @@ def test_friction_and_joint_stages_fit_every_trial_by_default():
         _count_or_all("-1")
     with pytest.raises(argparse.ArgumentTypeError):
         _count_or_all("some")
+
+
+def test_joint_stage_recovers_a_planted_creep():
+    """Stage 3 with creep: a backbone that relaxes 20 % with a 1.5 s retardation, held pulls of 2 s; the
+    fit over whole trials (their times drive the creep) finds the fraction and the time."""
+    from tdcr.learning.calibrate import calibrate_friction, with_creep, with_friction
+    from tdcr.learning.physics_base import physics_by_trial
+
+    nominal = with_friction(load_robot(), 0.05, 1.0, 0.0)
+    truth = with_creep(nominal, 0.2, 1.5)
+    rows, trial = [], []
+    for k, (a, b) in enumerate([(0, 3), (1, 4), (2, 5)]):
+        up = np.full((24, 6), 0.3)
+        up[:8, a], up[:8, b] = np.linspace(0.3, 3.0, 8), np.linspace(0.3, 2.0, 8)
+        up[8:, a], up[8:, b] = 3.0, 2.0                  # held: the backbone creeps
+        rows.append(up)
+        trial += [f"t{k}"] * len(up)
+    t = np.concatenate(rows)
+    trial = np.array(trial)
+    time_s = np.tile(np.arange(24) / 12.0, 3)             # 2 s per trial, each from rest
+    tips = physics_by_trial(truth, t, trial, time_s)
+    ds = TipDataset(time=time_s, tensions=t, tips=tips, trial_id=trial, shape=np.full(len(t), "C"),
+                    payload_g=np.zeros(len(t)), tendon_names=list(nominal.tendon_names), meta={})
+    res = calibrate_friction(nominal, ds, rows_per_trial=24, max_evaluations=150, statics=True, creep=True)
+    p = res.info["parameters"]
+    assert res.info["start_mean_tip_error_mm"] > 1.0
+    assert res.info["fitted_mean_tip_error_mm"] < 0.3 * res.info["start_mean_tip_error_mm"]
+    assert abs(p["creep_fraction"] - 0.2) < 0.06
+    assert 0.8 < 10 ** p["creep_log10_tau_s"] < 3.0
+    assert res.robot.material.prony and res.robot.material.prony[0].fraction == p["creep_fraction"]

@@ -66,8 +66,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--friction-evaluations", type=int, default=60, help="residual evaluations of the friction stage")
     c.add_argument("--joint-evaluations", type=int, default=600,
                    help="evaluations of the last stage, statics and friction together over whole trials (0: skip)")
-    c.add_argument("--creep", action="store_true",
-                   help="the last stage also fits one Prony term of the backbone's creep (material.prony)")
+    c.add_argument("--no-creep", dest="creep", action="store_false",
+                   help="keep the description's creep (default: the last stage fits one Prony term of the "
+                        "backbone, material.prony)")
     c.add_argument("--quiet", action="store_true")
     c.set_defaults(func=_calibrate)
 

@@ -1,7 +1,7 @@
 """`tdcr calibrate`: fit the description's Cosserat twin physics to a recorded dataset (issue 12).
 
 Starting from a description (config/robot.yaml), the parameters an as-built robot departs from its
-CAD by are fitted in two stages, so that the twin physics (tdcr.physics, what `--model physics` and
+CAD by are fitted in three stages, so that the twin physics (tdcr.physics, what `--model physics` and
 the residual kinds run) reproduces the measured tips:
 
 1. Statics (`calibrate_statics`): the bending modulus of each segment (log-parametrised), each
@@ -13,7 +13,8 @@ the residual kinds run) reproduces the measured tips:
    (`tendons.actuation_wrap_deg`), on whole trials run in time order through the twin physics
    (tdcr.learning.physics_base): friction lives in the loading history, which single samples do
    not have.
-3. Both together (`calibrate_friction(..., statics=True)`) over the same trials.
+3. Both together (`calibrate_friction(..., statics=True)`) over the same trials, with one Prony term
+   of the backbone's creep (`creep=True`, CREEP_*): the samples' times drive it.
 
 Stages 2 and 3 fit EVERY trial of the dataset by default (each thinned in time): each paper trial
 pulls along one direction, so a tendon's hole angle and pitch radius are seen only by the few trials
@@ -187,7 +188,7 @@ def with_friction(robot: RobotDescription, mu: float, ratio: float, wrap_deg: fl
     return type(robot).model_validate(data)
 
 
-# Creep (ours, optional: `creep=True`): one Prony term E(t) = E0 (1 - f (1 - exp(-t / tau))) of the
+# Creep (ours; `creep=False` leaves the description's): one Prony term E(t) = E0 (1 - f (1 - exp(-t / tau))) of the
 # backbone (material.prony), fitted with the statics and friction over whole trials. A trial lasts
 # 1-2 s and each starts from rest, so only a retardation within about 0.3-30 s shows in it; slower
 # relaxation stays in the moduli.
@@ -331,11 +332,12 @@ JOINT_ROWS_PER_TRIAL = 30
 
 def calibrate_twin(robot: RobotDescription, ds: TipDataset, *, seed: int = 0, samples: int = 40,
                    statics_evaluations: int = 400, friction_trials: int | None = None, friction_evaluations: int = 60,
-                   joint_evaluations: int = 600, creep: bool = False, progress: bool = False,
+                   joint_evaluations: int = 600, creep: bool = True, progress: bool = False,
                    log=None) -> CalibrationResult:
     """The three stages (module docstring) in order; `log(str)` gets one line per stage.
     `friction_trials`: how many whole trials stages 2 and 3 fit (None: all; 0: skip both);
-    `creep`: stage 3 also fits one Prony term of the backbone (with_creep)."""
+    `creep`: stage 3 also fits one Prony term of the backbone (with_creep; default on: the demo's
+    tips follow the backbone's creep within and across trials, docs/models.md "The demo's 3 mm")."""
     res = calibrate_statics(robot, ds, samples=samples, seed=seed, max_evaluations=statics_evaluations,
                             progress=progress)
     i = res.info
