@@ -5,8 +5,10 @@
 For each trial of the bag (default: the newest `demo-*` / `bench-demo-*` bag under bags/) it reports the
 mean tip error [mm] per segment, over the whole trial and over its last second, of:
 
-- `model`: the shipped model as the demo runs it (calibrated physics + GAANet residual);
+- `model`: the model (calibrated physics + GAANet residual), each trial from rest (as `tdcr evaluate`);
 - `physics`: its physics part alone (the calibrated description the model carries);
+- `model_session`, `physics_session`: the same in one pass over the whole bag (friction and creep
+  carried from trial to trial, as the live estimator runs);
 - `twin_truth`: the bag's own as-built twin (the ground truth in the bag's metadata, seen through its
   tip markers, load-cell gain/offset errors undone) run on the recorded tensions from rest, each trial
   in time order: the floor of any model that maps the recorded tensions to tips, i.e. what the rig
@@ -100,7 +102,7 @@ def main() -> int:
     from tdcr.description import load_robot
     from tdcr.emulation.asbuilt import ASBUILT_METADATA_KEY, AsBuiltRig
     from tdcr.learning.artifact import load_model
-    from tdcr.learning.physics_base import physics_by_trial
+    from tdcr.learning.physics_base import PhysicsBase, physics_by_trial
     from tdcr.paths import models_dir
     from tdcr.physics.generator import generate
     from tdcr.trials import load_campaign
@@ -124,7 +126,12 @@ def main() -> int:
     ds = bag_to_dataset(bag, robot)
     pay = ds.payload_g / 1000.0
     phys = physics_by_trial(model.physics.robot, ds.tensions, ds.trial_id, ds.time, pay)
+    # As live: the physics in one pass over the whole bag, friction and creep carried from trial to trial.
+    order = np.argsort(ds.time, kind="stable")
+    session = np.empty_like(phys)
+    session[order] = PhysicsBase(model.physics.robot).predict(ds.tensions[order], pay[order], times=ds.time[order])
     preds = {"model": model.predict(ds.tensions, physics_tips=phys), "physics": phys,
+             "model_session": model.predict(ds.tensions, physics_tips=session), "physics_session": session,
              "twin_truth": _twin_truth(asbuilt, ds.tensions, ds.trial_id, ds.time),
              "twin_truth_session": _twin_truth(asbuilt, ds.tensions, ds.trial_id, ds.time, session=True)}
     per_trial: dict = {}
