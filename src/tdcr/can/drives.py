@@ -28,7 +28,7 @@ from tdcr.can.link import DriveLink
 from tdcr.can.pdo import layout
 from tdcr.can.safety import OPERATOR, SafetyLimits, SafetySupervisor, Trip
 from tdcr.can.settings import SDO_RETRIES, SDO_TIMEOUT, DriverSettings, settings_with
-from tdcr.can.sync_cycle import CYCLE_PRIORITY, SyncCycle
+from tdcr.can.sync_cycle import RECEIVE_PRIORITY, SyncCycle
 from tdcr.description import RobotDescription
 from tdcr.errors import CanError
 from tdcr.interfaces import DriveMode, DriveState, Health
@@ -62,9 +62,9 @@ class DriveGroup:
         self._on_trip = on_trip
         self.links = [DriveLink(i, d.tendon, d.node_id) for i, d in enumerate(actuators.drives)]
         self.network = canopen.Network(bus)
-        # the receive thread just below the cycle thread (it completes cycles and turns EMCY into quick stops)
+        # the receive thread under SCHED_FIFO on every rig (it turns an EMCY into a quick stop at once)
         self.guard = FrameGuard(self.network.notify, on_bus_error=self.supervisor.on_bus_error,
-                                rx_priority=max(0, CYCLE_PRIORITY - 1))
+                                rx_priority=RECEIVE_PRIORITY)
         self.network.listeners = [self.guard]      # canopen's listener replaced by the validating gate
         eds = eds or cia402.eds_path()
         self.nodes = [self.network.add_node(canopen.RemoteNode(link.node_id, eds)) for link in self.links]
@@ -79,7 +79,7 @@ class DriveGroup:
         self.cycle = SyncCycle(self.links, self.network, self.guard, self.supervisor, rate=settings.control_rate,
                                rpdo=layout(od, [(i, 0) for i in cia402.RPDO1_MAP]), tpdo1=tpdo1, tpdo2=tpdo2,
                                lock=self._lock, displacement=self._displacement, snapshot=self.states,
-                               on_cycle=on_cycle)
+                               on_cycle=on_cycle, priority=settings.cycle_priority)
         self.bringup = DriveBringUp(robot, self.units, settings, self._lock)
         for link, node in zip(self.links, self.nodes):
             expect_drive_frames(self.guard, link, tpdo1, tpdo2)

@@ -33,10 +33,14 @@ from tdcr.rate import raise_thread_priority, run_at_fixed_rate
 
 log = logging.getLogger(__name__)
 
-# SCHED_FIFO priority of the cycle thread (ros2_control's default for its realtime loop is 50): a period
-# of 8 ms must not wait behind other processes of a loaded host. Refused without CAP_SYS_NICE: then the
-# thread runs at normal priority (said in `priority` and the log).
-CYCLE_PRIORITY = 50
+# SCHED_FIFO priorities (tdcr.rate.raise_thread_priority; refused without CAP_SYS_NICE, then normal, said in
+# `priority` / `finisher_priority` and the log). The SYNC producer's is a rig setting
+# (DriverSettings.cycle_priority): REAL_RIG_CYCLE_PRIORITY, ros2_control's default for its realtime loop,
+# on the real rig only. The receive thread (an EMCY becomes a quick stop there) and the finisher (publishes
+# each completed cycle) run just below it on every rig: neither counts unanswered SYNCs.
+REAL_RIG_CYCLE_PRIORITY = 50
+RECEIVE_PRIORITY = 49
+FINISHER_PRIORITY = 48
 
 
 class SyncCycle:
@@ -47,7 +51,8 @@ class SyncCycle:
                  supervisor: SafetySupervisor, *, rate: float, rpdo: PdoLayout, tpdo1: PdoLayout,
                  tpdo2: PdoLayout, lock: threading.RLock, displacement: Callable[[DriveLink], float],
                  snapshot: Callable[[], list[DriveState]],
-                 on_cycle: Callable[[float, list[DriveState]], None] | None = None) -> None:
+                 on_cycle: Callable[[float, list[DriveState]], None] | None = None, priority: int = 0) -> None:
+        """`priority`: SCHED_FIFO priority of the SYNC producer thread (0: normal; see REAL_RIG_CYCLE_PRIORITY)."""
         self.links = links
         self.network = network
         self.guard = guard
@@ -74,6 +79,7 @@ class SyncCycle:
         self.intervals: deque[float] = deque(maxlen=1000)
         self._last_start = 0.0
         self._t_sync = 0.0
+        self._priority = priority
         self.priority = "not started"
 
     # -- TPDOs (canopen's receive thread) -------------------------------------------------------
@@ -133,7 +139,7 @@ class SyncCycle:
 
     def _finish_completed(self) -> None:
         """Finisher thread: each cycle whose answers are all in is checked and published at once."""
-        self.finisher_priority = raise_thread_priority(max(0, CYCLE_PRIORITY - 2))
+        self.finisher_priority = raise_thread_priority(FINISHER_PRIORITY)
         while not self._stop.is_set():
             with self._answers:
                 self._answers_in.wait_for(lambda: self._stop.is_set() or (
@@ -155,7 +161,10 @@ class SyncCycle:
             self._finisher.join(timeout=2.0)
 
     def _run(self) -> None:
-        self.priority = raise_thread_priority(CYCLE_PRIORITY)
+        # Normal priority on the emulated rigs (DriverSettings.cycle_priority): this thread counts the SYNCs
+        # the drives leave unanswered, so it must not run on while the kernel freezes the emulated drives'
+        # threads (measured 150-370 ms at a time on a loaded host; docs/can.md).
+        self.priority = raise_thread_priority(self._priority) if self._priority > 0 else "normal priority (rig setting)"
         log.info("SYNC cycle thread: %s", self.priority)
         run_at_fixed_rate(self.period, self._guarded_cycle, self._stop, on_late=self._overrun)
 
