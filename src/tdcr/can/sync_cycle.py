@@ -34,11 +34,13 @@ from tdcr.rate import raise_thread_priority, run_at_fixed_rate
 log = logging.getLogger(__name__)
 
 # SCHED_FIFO priorities (tdcr.rate.raise_thread_priority; refused without CAP_SYS_NICE, then normal, said in
-# `priority` / `finisher_priority` and the log). The SYNC producer's is a rig setting
-# (DriverSettings.cycle_priority): REAL_RIG_CYCLE_PRIORITY, ros2_control's default for its realtime loop,
-# on the real rig only. The receive thread (an EMCY becomes a quick stop there) and the finisher (publishes
-# each completed cycle) run just below it on every rig: neither counts unanswered SYNCs.
-REAL_RIG_CYCLE_PRIORITY = 50
+# `priority` / `finisher_priority` and the log). The SYNC producer's is DriverSettings.cycle_priority: the
+# motor driver node takes SEPARATE_CYCLE_PRIORITY (ros2_control's default for its realtime loop) when it is
+# a process of its own (layout "separate": the real robot, sim_multiprocess) and normal priority in the
+# composed layout, where the emulated drives it judges are threads of the same interpreter (docs/can.md,
+# "The pipelined cycle and the PDO watchdog"). The receive thread (an EMCY becomes a quick stop there) and
+# the finisher (publishes each completed cycle) run below it in every layout: neither counts unanswered SYNCs.
+SEPARATE_CYCLE_PRIORITY = 50
 RECEIVE_PRIORITY = 49
 FINISHER_PRIORITY = 48
 
@@ -52,7 +54,7 @@ class SyncCycle:
                  tpdo2: PdoLayout, lock: threading.RLock, displacement: Callable[[DriveLink], float],
                  snapshot: Callable[[], list[DriveState]],
                  on_cycle: Callable[[float, list[DriveState]], None] | None = None, priority: int = 0) -> None:
-        """`priority`: SCHED_FIFO priority of the SYNC producer thread (0: normal; see REAL_RIG_CYCLE_PRIORITY)."""
+        """`priority`: SCHED_FIFO priority of the SYNC producer thread (0: normal; see SEPARATE_CYCLE_PRIORITY)."""
         self.links = links
         self.network = network
         self.guard = guard
@@ -161,10 +163,12 @@ class SyncCycle:
             self._finisher.join(timeout=2.0)
 
     def _run(self) -> None:
-        # Normal priority on the emulated rigs (DriverSettings.cycle_priority): this thread counts the SYNCs
-        # the drives leave unanswered, so it must not run on while the kernel freezes the emulated drives'
-        # threads (measured 150-370 ms at a time on a loaded host; docs/can.md).
-        self.priority = raise_thread_priority(self._priority) if self._priority > 0 else "normal priority (rig setting)"
+        # Normal priority in the composed layout (DriverSettings.cycle_priority): this thread counts the SYNCs
+        # the drives leave unanswered, so it must not run on while the kernel freezes the normal-priority
+        # threads of its own process, the emulated drives among them (measured 150-370 ms at a time on a
+        # loaded host; docs/can.md).
+        self.priority = (raise_thread_priority(self._priority) if self._priority > 0
+                         else "normal priority (cycle_priority 0)")
         log.info("SYNC cycle thread: %s", self.priority)
         run_at_fixed_rate(self.period, self._guarded_cycle, self._stop, on_late=self._overrun)
 

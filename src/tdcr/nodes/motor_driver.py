@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 from tdcr.can.bus import open_bus
 from tdcr.can.commands import CommandRejected, MotorCommand, parse_command
 from tdcr.can.drives import DriveGroup, DriverSettings
-from tdcr.can.sync_cycle import REAL_RIG_CYCLE_PRIORITY
+from tdcr.can.sync_cycle import SEPARATE_CYCLE_PRIORITY
 from tdcr.can.watchdog import CommandWatchdog, WatchdogSettings
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
@@ -61,9 +61,11 @@ class MotorDriverNode(Node):
             tension_timeout=float(declare(self, "tension_timeout", defaults.tension_timeout)),
             homing_method=int(declare(self, "homing_method", defaults.homing_method)),
             bringup_timeout=float(declare(self, "bringup_timeout", defaults.bringup_timeout)),
-            # SCHED_FIFO for the SYNC producer on the real rig only: emulated drives are threads of this
-            # host, and the cycle must freeze with them (DriverSettings.cycle_priority, docs/can.md)
-            cycle_priority=int(declare(self, "cycle_priority", 0 if rig.emulated else REAL_RIG_CYCLE_PRIORITY)))
+            # SCHED_FIFO for the SYNC producer when the driver is a process of its own (the real robot's
+            # layout); in the composed layout the emulated drives are threads of this interpreter, and the
+            # cycle that counts their unanswered SYNCs must freeze with them (DriverSettings.cycle_priority)
+            cycle_priority=int(declare(self, "cycle_priority",
+                                       SEPARATE_CYCLE_PRIORITY if rig.layout == "separate" else 0)))
         auto_enable = bool(declare(self, "auto_enable", auto_enable_default))
         t = robot.topics
         self.names = robot.tendon_names
