@@ -28,7 +28,7 @@ from tdcr.can.link import DriveLink
 from tdcr.can.pdo import layout
 from tdcr.can.safety import OPERATOR, SafetyLimits, SafetySupervisor, Trip
 from tdcr.can.settings import SDO_RETRIES, SDO_TIMEOUT, DriverSettings, settings_with
-from tdcr.can.sync_cycle import RECEIVE_PRIORITY, SyncCycle
+from tdcr.can.sync_cycle import SyncCycle
 from tdcr.description import RobotDescription
 from tdcr.errors import CanError
 from tdcr.interfaces import DriveMode, DriveState, Health
@@ -62,9 +62,10 @@ class DriveGroup:
         self._on_trip = on_trip
         self.links = [DriveLink(i, d.tendon, d.node_id) for i, d in enumerate(actuators.drives)]
         self.network = canopen.Network(bus)
-        # the receive thread under SCHED_FIFO on every rig (it turns an EMCY into a quick stop at once)
+        # the receive thread just below the cycle thread (it turns an EMCY into a quick stop at once);
+        # normal priority with it (cycle_priority 0, the composed layout)
         self.guard = FrameGuard(self.network.notify, on_bus_error=self.supervisor.on_bus_error,
-                                rx_priority=RECEIVE_PRIORITY)
+                                rx_priority=max(0, settings.cycle_priority - 1))
         self.network.listeners = [self.guard]      # canopen's listener replaced by the validating gate
         eds = eds or cia402.eds_path()
         self.nodes = [self.network.add_node(canopen.RemoteNode(link.node_id, eds)) for link in self.links]

@@ -33,16 +33,14 @@ from tdcr.rate import raise_thread_priority, run_at_fixed_rate
 
 log = logging.getLogger(__name__)
 
-# SCHED_FIFO priorities (tdcr.rate.raise_thread_priority; refused without CAP_SYS_NICE, then normal, said in
-# `priority` / `finisher_priority` and the log). The SYNC producer's is DriverSettings.cycle_priority: the
-# motor driver node takes SEPARATE_CYCLE_PRIORITY (ros2_control's default for its realtime loop) when it is
-# a process of its own (layout "separate": the real robot, sim_multiprocess) and normal priority in the
-# composed layout, where the emulated drives it judges are threads of the same interpreter (docs/can.md,
-# "The pipelined cycle and the PDO watchdog"). The receive thread (an EMCY becomes a quick stop there) and
-# the finisher (publishes each completed cycle) run below it in every layout: neither counts unanswered SYNCs.
+# SCHED_FIFO priority of the cycle thread when the driver is a process of its own (layout "separate": the
+# real robot, sim_multiprocess): ros2_control's default for its realtime loop; the CAN receive thread (an
+# EMCY becomes a quick stop there) runs one below, the finisher two below (tdcr.rate.raise_thread_priority;
+# refused without CAP_SYS_NICE, then normal, said in `priority` / `finisher_priority` and the log). In the
+# composed layout all three run at normal priority (DriverSettings.cycle_priority = 0): the emulated drives
+# they judge are threads of the same interpreter, and SCHED_FIFO threads there starved them into tripping
+# the PDO watchdog (docs/can.md, "The pipelined cycle and the PDO watchdog").
 SEPARATE_CYCLE_PRIORITY = 50
-RECEIVE_PRIORITY = 49
-FINISHER_PRIORITY = 48
 
 
 class SyncCycle:
@@ -54,7 +52,8 @@ class SyncCycle:
                  tpdo2: PdoLayout, lock: threading.RLock, displacement: Callable[[DriveLink], float],
                  snapshot: Callable[[], list[DriveState]],
                  on_cycle: Callable[[float, list[DriveState]], None] | None = None, priority: int = 0) -> None:
-        """`priority`: SCHED_FIFO priority of the SYNC producer thread (0: normal; see SEPARATE_CYCLE_PRIORITY)."""
+        """`priority`: SCHED_FIFO priority of the cycle thread, the finisher two below (0: both normal;
+        see SEPARATE_CYCLE_PRIORITY)."""
         self.links = links
         self.network = network
         self.guard = guard
@@ -141,7 +140,8 @@ class SyncCycle:
 
     def _finish_completed(self) -> None:
         """Finisher thread: each cycle whose answers are all in is checked and published at once."""
-        self.finisher_priority = raise_thread_priority(FINISHER_PRIORITY)
+        self.finisher_priority = (raise_thread_priority(max(1, self._priority - 2)) if self._priority > 0
+                                  else "normal priority (cycle_priority 0)")
         while not self._stop.is_set():
             with self._answers:
                 self._answers_in.wait_for(lambda: self._stop.is_set() or (
@@ -163,10 +163,6 @@ class SyncCycle:
             self._finisher.join(timeout=2.0)
 
     def _run(self) -> None:
-        # Normal priority in the composed layout (DriverSettings.cycle_priority): this thread counts the SYNCs
-        # the drives leave unanswered, so it must not run on while the kernel freezes the normal-priority
-        # threads of its own process, the emulated drives among them (measured 150-370 ms at a time on a
-        # loaded host; docs/can.md).
         self.priority = (raise_thread_priority(self._priority) if self._priority > 0
                          else "normal priority (cycle_priority 0)")
         log.info("SYNC cycle thread: %s", self.priority)

@@ -61,9 +61,9 @@ class MotorDriverNode(Node):
             tension_timeout=float(declare(self, "tension_timeout", defaults.tension_timeout)),
             homing_method=int(declare(self, "homing_method", defaults.homing_method)),
             bringup_timeout=float(declare(self, "bringup_timeout", defaults.bringup_timeout)),
-            # SCHED_FIFO for the SYNC producer when the driver is a process of its own (the real robot's
-            # layout); in the composed layout the emulated drives are threads of this interpreter, and the
-            # cycle that counts their unanswered SYNCs must freeze with them (DriverSettings.cycle_priority)
+            # SCHED_FIFO for the cycle, receive and finisher threads when the driver is a process of its own
+            # (the real robot's layout); in the composed layout the emulated drives are threads of this
+            # interpreter and must not be starved by them (DriverSettings.cycle_priority)
             cycle_priority=int(declare(self, "cycle_priority",
                                        SEPARATE_CYCLE_PRIORITY if rig.layout == "separate" else 0)))
         auto_enable = bool(declare(self, "auto_enable", auto_enable_default))
