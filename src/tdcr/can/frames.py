@@ -47,7 +47,7 @@ class FrameGuard(can.Listener):
         # an EMCY becomes a quick stop and where a SYNC cycle is completed (tdcr.rate.raise_thread_priority)
         self._rx_priority = rx_priority
         self._rx_thread = 0
-        self.rx_priority = "not received yet"
+        self.rx_priority = "not received yet" if rx_priority else "normal priority"
         self._on_bus_error = on_bus_error
         self._expected: dict[int, Expected] = {}
         self.dropped: Counter[str] = Counter()
