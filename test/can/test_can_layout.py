@@ -86,13 +86,16 @@ def test_separate_driver_and_loadcell_processes_on_emulated_devices(ros_context,
             h = deserialize_message(raw, JointState).header.stamp
             return h.sec + 1e-9 * h.nanosec
 
-        # Floor: a fifth of the nominal rate. Measured here: the separate layout's state rate is 114-119 Hz
-        # with a core busy but 55-66 Hz on an idle machine (every cycle crosses three processes through the
-        # loopback hub, and each hop waits for an idle CPU to wake); docs/can.md, "Cross-process CAN".
-        # What this test holds is that the real watchdogs never trip while the driver keeps streaming.
+        # Floor: 85 % of the nominal rate, from the SYNC stamps. The SYNC cycle does not wait for its own
+        # TPDOs (pipelined: a cycle is published when its answers are complete or at the next SYNC) and runs
+        # under SCHED_FIFO, so neither the three-process round trip through the loopback hub nor the other
+        # processes of this loaded machine stretch the period; measured 116.9-125.0 Hz of 125 at load 5
+        # (70-116 Hz before, docs/can.md). What still costs cycles: the interpreter lock, held by a thread of
+        # normal priority that the kernel preempted.
         stamps = [stamp(raw) for raw in got["state"][n0:]]
         in_window = [t for t in stamps if t - stamps[0] <= 8.0]
-        assert len(in_window) > 0.2 * 8.0 * defaults.control_rate, (len(in_window), len(stamps))
+        assert len(in_window) > 0.85 * 8.0 * defaults.control_rate, \
+            (len(in_window), len(stamps), got["diag"].get("motor driver", (0, {}))[1])
         assert spin_until(executor, lambda: "motor driver" in got["diag"], 5.0)
         period = 1.0 / float(defaults.control_rate)
 
@@ -138,11 +141,9 @@ def test_separate_driver_and_loadcell_processes_on_emulated_devices(ros_context,
         finally:
             sniffer.shutdown()
         ms = [f"{x * 1e3:.2f}" for x in latencies]
-        # Every EMCY is answered by a quick stop of all the other drives, the fastest within one control
-        # period. The median is not held here: on an idle machine the three-process path (EMCY -> hub ->
-        # driver -> hub) waits for sleeping CPUs to wake, measured 0.5 / 15 / 144 ms (docs/can.md, "Separate
-        # layout on an idle machine"); the composed rig holds one period (bench/can_rates.py).
-        assert min(latencies) < period and max(latencies) < 0.5, \
+        # Every EMCY is answered by a quick stop of all the other drives: the median of three trips within
+        # one control period (the real rig's defaults), none later than two.
+        assert float(np.median(latencies)) < period and max(latencies) < 2 * period, \
             f"EMCY -> quick-stop RPDOs (ms): {ms}, period {period * 1e3:.1f} ms"
         assert spin_until(executor, lambda: "motor safety" in got["diag"], 5.0)
     finally:

@@ -35,6 +35,7 @@ class DriveDiagnostics:
         level = Health.OK if group.started else Health.ERROR
         values = {"state": mode, "cycle_rate_hz": f"{stats['rate_hz']:.1f}",
                   "cycle_jitter_ms": f"{stats['jitter_ms']:.2f}", "overruns": str(group.overruns),
+                  "cycle_priority": group.cycle.priority, "receive_priority": group.guard.rx_priority,
                   "commands_accepted": str(group.commands_accepted),
                   "commands_rejected": str(group.commands_rejected)}
         if group.last_rejection:

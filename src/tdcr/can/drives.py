@@ -62,7 +62,10 @@ class DriveGroup:
         self._on_trip = on_trip
         self.links = [DriveLink(i, d.tendon, d.node_id) for i, d in enumerate(actuators.drives)]
         self.network = canopen.Network(bus)
-        self.guard = FrameGuard(self.network.notify, on_bus_error=self.supervisor.on_bus_error)
+        # the receive thread just below the cycle thread (it turns an EMCY into a quick stop at once);
+        # normal priority with it (cycle_priority 0, the composed layout)
+        self.guard = FrameGuard(self.network.notify, on_bus_error=self.supervisor.on_bus_error,
+                                rx_priority=max(0, settings.cycle_priority - 1))
         self.network.listeners = [self.guard]      # canopen's listener replaced by the validating gate
         eds = eds or cia402.eds_path()
         self.nodes = [self.network.add_node(canopen.RemoteNode(link.node_id, eds)) for link in self.links]
@@ -77,7 +80,8 @@ class DriveGroup:
         self.cycle = SyncCycle(self.links, self.network, self.guard, self.supervisor, rate=settings.control_rate,
                                rpdo=layout(od, [(i, 0) for i in cia402.RPDO1_MAP]), tpdo1=tpdo1, tpdo2=tpdo2,
                                lock=self._lock, displacement=self._displacement, snapshot=self.states,
-                               on_cycle=on_cycle)
+                               on_cycle=on_cycle, priority=settings.cycle_priority,
+                               pipelined=settings.pipelined)
         self.bringup = DriveBringUp(robot, self.units, settings, self._lock)
         for link, node in zip(self.links, self.nodes):
             expect_drive_frames(self.guard, link, tpdo1, tpdo2)

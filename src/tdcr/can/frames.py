@@ -19,6 +19,7 @@ import can
 
 from tdcr.can.bus import classify_error_frame
 from tdcr.can.cia402 import NMT_STATES
+from tdcr.rate import raise_thread_priority
 
 # Categories of dropped frames (keys of FrameGuard.dropped).
 BAD_LENGTH = "bad_length"        # known id, wrong DLC
@@ -40,8 +41,13 @@ class FrameGuard(can.Listener):
     """Validates frames for a canopen Network; thread: the python-can Notifier's."""
 
     def __init__(self, notify: Callable[[int, bytearray, float], None], *,
-                 on_bus_error: Callable[[bool, str], None] | None = None) -> None:
+                 on_bus_error: Callable[[bool, str], None] | None = None, rx_priority: int = 0) -> None:
         self._notify = notify
+        # SCHED_FIFO priority for the receive thread (taken on its first frame; 0: leave it): it is where
+        # an EMCY becomes a quick stop and where a SYNC cycle is completed (tdcr.rate.raise_thread_priority)
+        self._rx_priority = rx_priority
+        self._rx_thread = 0
+        self.rx_priority = "not received yet" if rx_priority else "normal priority"
         self._on_bus_error = on_bus_error
         self._expected: dict[int, Expected] = {}
         self.dropped: Counter[str] = Counter()
@@ -68,6 +74,9 @@ class FrameGuard(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         self.last_rx = time.monotonic()
+        if self._rx_priority and self._rx_thread != threading.get_ident():
+            self._rx_thread = threading.get_ident()
+            self.rx_priority = raise_thread_priority(self._rx_priority)
         if msg.is_error_frame:
             self.error_frames += 1
             fatal, text = classify_error_frame(msg)

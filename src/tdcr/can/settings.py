@@ -30,6 +30,16 @@ class DriverSettings:
     homing_method: int = 0                       # CiA 402 homing method at bring-up; 0 = no homing
     bringup_timeout: float = 3.0                 # s for the boot-up of all drives
     state_timeout: float = 1.5                   # s for enable / disable / recover transitions
+    # SCHED_FIFO priority of the cycle thread (receive thread one below, finisher two below), 0 = all at
+    # normal priority. The motor driver node takes 50 when it is a process of its own (layout "separate":
+    # the real robot, sim_multiprocess) and 0 in the composed layout, whose emulated drives are threads of
+    # the same interpreter: SCHED_FIFO threads there starved them into tripping the PDO watchdog
+    # (docs/can.md, "The pipelined cycle and the PDO watchdog").
+    cycle_priority: int = 0
+    # Pipelined SYNC cycle (do not wait for the TPDOs; tdcr.can.sync_cycle): the motor driver node takes it
+    # in the separate layout; the composed layout keeps the synchronous cycle (its PDO watchdog tripped in
+    # 2 of 78 runs of the malformed-frame flood test with the pipelined one, 0 of 59 synchronous).
+    pipelined: bool = False
 
 
 def settings_with(base: DriverSettings | None = None, **overrides) -> DriverSettings:

@@ -1,9 +1,19 @@
 """The control period of the drives: RPDOs and SYNC out, TPDOs in, liveness checks, the snapshot out.
 
 Each period the cycle thread sends one RPDO1 per drive (controlword, target position, target torque),
-then SYNC; the drives answer with TPDO1 (statusword, position, current) and TPDO2 (velocity, error
-code, mode display), which canopen's PDO callbacks hand to `on_tpdo1` / `on_tpdo2` here. Then every
-drive's liveness and travel go to the safety supervisor and the snapshot to `on_cycle`.
+then SYNC. In the composed layout (the emulated drives are threads of the driver's interpreter) it
+waits for the answers, at most `TPDO_WAIT` of a period, and finishes the cycle itself: synchronous,
+the cycle is held back with the drives it judges. When the driver is a process of its own (layout
+"separate": the real robot, sim_multiprocess; `pipelined`) it returns after the SYNC instead: it does
+not wait for the answers. The drives answer with TPDO1 (statusword,
+position, current) and TPDO2 (velocity, error code, mode display), which canopen's PDO callbacks hand
+to `on_tpdo1` / `on_tpdo2` here; the TPDO that completes the cycle's answers wakes the finisher thread,
+which finishes the cycle (every drive's liveness and travel to the safety supervisor, the snapshot
+stamped with the cycle's SYNC to `on_cycle`): one wake-up per cycle, and the receive thread stays light. A cycle whose answers are still incomplete at the next SYNC is
+finished there, with what has arrived. Pipelined so, the period never waits on the round trip: in the
+separate layout that trip crosses three processes (driver -> hub -> emulated drives -> hub -> driver)
+and, on an idle VM, each hop can wait for a sleeping CPU (docs/can.md, "Separate layout on an idle
+machine").
 """
 
 from __future__ import annotations
@@ -23,11 +33,19 @@ from tdcr.can.link import DriveLink
 from tdcr.can.pdo import PdoLayout
 from tdcr.can.safety import SafetySupervisor
 from tdcr.interfaces import DriveState
-from tdcr.rate import run_at_fixed_rate
+from tdcr.rate import raise_thread_priority, run_at_fixed_rate
 
 log = logging.getLogger(__name__)
 
-TPDO_WAIT = 0.6                # of a period: how long a cycle waits for the TPDOs of its SYNC
+# SCHED_FIFO priority of the cycle thread when the driver is a process of its own (layout "separate": the
+# real robot, sim_multiprocess): ros2_control's default for its realtime loop; the CAN receive thread (an
+# EMCY becomes a quick stop there) runs one below, the finisher two below (tdcr.rate.raise_thread_priority;
+# refused without CAP_SYS_NICE, then normal, said in `priority` / `finisher_priority` and the log). In the
+# composed layout all three run at normal priority (DriverSettings.cycle_priority = 0): the emulated drives
+# they judge are threads of the same interpreter, and SCHED_FIFO threads there starved them into tripping
+# the PDO watchdog (docs/can.md, "The pipelined cycle and the PDO watchdog").
+SEPARATE_CYCLE_PRIORITY = 50
+TPDO_WAIT = 0.6                # of a period: how long a synchronous cycle waits for the TPDOs of its SYNC
 
 
 class SyncCycle:
@@ -38,7 +56,11 @@ class SyncCycle:
                  supervisor: SafetySupervisor, *, rate: float, rpdo: PdoLayout, tpdo1: PdoLayout,
                  tpdo2: PdoLayout, lock: threading.RLock, displacement: Callable[[DriveLink], float],
                  snapshot: Callable[[], list[DriveState]],
-                 on_cycle: Callable[[float, list[DriveState]], None] | None = None) -> None:
+                 on_cycle: Callable[[float, list[DriveState]], None] | None = None, priority: int = 0,
+                 pipelined: bool = False) -> None:
+        """`priority`: SCHED_FIFO priority of the cycle thread, the finisher two below (0: both normal;
+        see SEPARATE_CYCLE_PRIORITY). `pipelined`: do not wait for the answers (a finisher thread
+        publishes each cycle when they are in); False: wait up to TPDO_WAIT of a period, finish inline."""
         self.links = links
         self.network = network
         self.guard = guard
@@ -49,16 +71,25 @@ class SyncCycle:
         self._displacement = displacement
         self._snapshot = snapshot
         self._on_cycle = on_cycle
-        self._answers = threading.Condition()      # TPDOs received since this cycle's SYNC
+        self._answers = threading.Lock()           # TPDOs received since the newest SYNC, and its stamp
+        self._answers_in = threading.Condition(self._answers)   # the cycle in flight is complete
         self._answer_count = 0
+        self._expected = 0
+        self._pending: float | None = None         # stamp (SYNC time) of the cycle not finished yet
+        self._finishing = threading.Lock()          # one cycle finished at a time, in order
         self._cycle_done = threading.Condition()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._finisher: threading.Thread | None = None
+        self.finisher_priority = "not started"
         self.cycles = 0
         self.overruns = 0
         self.intervals: deque[float] = deque(maxlen=1000)
         self._last_start = 0.0
         self._t_sync = 0.0
+        self._priority = priority
+        self.pipelined = pipelined
+        self.priority = "not started"
 
     # -- TPDOs (canopen's receive thread) -------------------------------------------------------
     def on_tpdo1(self, pdo, link: DriveLink) -> None:
@@ -71,9 +102,20 @@ class SyncCycle:
         self._answered()
 
     def _answered(self) -> None:
+        # The receive thread only counts and wakes the finisher once per cycle: the checks and the publish
+        # stay off it (under a flood of frames it must keep up with the bus; an EMCY must not wait).
         with self._answers:
             self._answer_count += 1
-            self._answers.notify()
+            complete = self._pending is not None and self._answer_count == self._expected
+            if complete:
+                self._answers_in.notify()
+
+    def _take_pending(self, complete_only: bool) -> float | None:
+        with self._answers:
+            if complete_only and self._answer_count < self._expected:
+                return None
+            stamp, self._pending = self._pending, None
+        return stamp
 
     # -- sending ----------------------------------------------------------------------------------
     def send(self, cob: int, data: bytes) -> None:
@@ -101,6 +143,23 @@ class SyncCycle:
     def start(self) -> None:
         self._thread = threading.Thread(target=self._run, name="tdcr-can-cycle", daemon=True)
         self._thread.start()
+        if self.pipelined:
+            self._finisher = threading.Thread(target=self._finish_completed, name="tdcr-can-cycle-done",
+                                              daemon=True)
+            self._finisher.start()
+        else:
+            self.finisher_priority = "none (synchronous cycle)"
+
+    def _finish_completed(self) -> None:
+        """Finisher thread: each cycle whose answers are all in is checked and published at once."""
+        self.finisher_priority = (raise_thread_priority(max(1, self._priority - 2)) if self._priority > 0
+                                  else "normal priority (cycle_priority 0)")
+        while not self._stop.is_set():
+            with self._answers:
+                self._answers_in.wait_for(lambda: self._stop.is_set() or (
+                    self._pending is not None and self._answer_count >= self._expected), timeout=0.5)
+            if not self._stop.is_set():
+                self._finish_pending(complete_only=True)
 
     @property
     def running(self) -> bool:
@@ -108,10 +167,17 @@ class SyncCycle:
 
     def stop(self) -> None:
         self._stop.set()
+        with self._answers:
+            self._answers_in.notify_all()
         if self._thread is not None and self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        if self._finisher is not None and self._finisher.is_alive():
+            self._finisher.join(timeout=2.0)
 
     def _run(self) -> None:
+        self.priority = (raise_thread_priority(self._priority) if self._priority > 0
+                         else "normal priority (cycle_priority 0)")
+        log.info("SYNC cycle thread: %s", self.priority)
         run_at_fixed_rate(self.period, self._guarded_cycle, self._stop, on_late=self._overrun)
 
     def _overrun(self) -> None:
@@ -131,10 +197,9 @@ class SyncCycle:
         self._last_start = start
         for link in self.links:             # did each drive answer the previous SYNC (by now)?
             link.sync_misses = link.sync_misses + 1 if self._t_sync and link.t_tpdo < self._t_sync else 0
+        self._finish_pending(complete_only=False)   # the previous cycle's answers are incomplete: finish it now
         with self._lock:
             frames = self.rpdo_frames()
-        with self._answers:
-            self._answer_count = 0
         for cob, data in frames:
             self.send(cob, data)
         self._t_sync = time.monotonic()
@@ -142,14 +207,33 @@ class SyncCycle:
         # objects when the SYNC is received, and this host produces the SYNC, so it knows the time
         # without a model (no SYNC counter byte needed: one producer, one cycle in flight).
         stamp = time.time()
+        with self._answers:                 # counted from the SYNC on (the drives answer SYNC, not RPDOs)
+            self._answer_count = 0
+            self._expected = 2 * len(self.links)      # TPDO1 + TPDO2 of every drive
+            self._pending = stamp
         self.send(cia402.COB_SYNC, b"")
-        expected = 2 * len(self.links)      # TPDO1 + TPDO2 of every drive
-        with self._answers:
-            self._answers.wait_for(lambda: self._answer_count >= expected, timeout=TPDO_WAIT * self.period)
-        self._check_drives()
-        self.cycles += 1
-        if self._on_cycle is not None:
-            self._on_cycle(stamp, self._snapshot())
+        if not self.pipelined:
+            with self._answers:
+                self._answers_in.wait_for(lambda: self._answer_count >= self._expected,
+                                          timeout=TPDO_WAIT * self.period)
+            self._finish_pending(complete_only=False)
+
+    def _finish_pending(self, *, complete_only: bool) -> None:
+        """Finish the cycle in flight (if `complete_only`, only once all its answers are in): check,
+        publish with its SYNC stamp, notify. Taken under `_finishing`, so cycles finish one at a time and
+        in order whichever thread (cycle or receive) gets there first."""
+        with self._finishing:
+            stamp = self._take_pending(complete_only)
+            if stamp is None:
+                return
+            try:
+                self._check_drives()
+                self.cycles += 1
+                if self._on_cycle is not None:
+                    self._on_cycle(stamp, self._snapshot())
+            except Exception as err:  # on the receive thread too: trip, never kill the thread
+                log.exception("motor cycle failed")
+                self.supervisor.trip("cycle-error", f"motor cycle failed: {type(err).__name__}: {err}")
         with self._cycle_done:
             self._cycle_done.notify_all()
 

@@ -21,6 +21,7 @@ from std_srvs.srv import Trigger
 from tdcr.can.bus import open_bus
 from tdcr.can.commands import CommandRejected, MotorCommand, parse_command
 from tdcr.can.drives import DriveGroup, DriverSettings
+from tdcr.can.sync_cycle import SEPARATE_CYCLE_PRIORITY
 from tdcr.can.watchdog import CommandWatchdog, WatchdogSettings
 from tdcr.description import load_robot
 from tdcr.errors import TdcrError
@@ -59,7 +60,14 @@ class MotorDriverNode(Node):
             heartbeat_factor=float(declare(self, "heartbeat_factor", defaults.heartbeat_factor)),
             tension_timeout=float(declare(self, "tension_timeout", defaults.tension_timeout)),
             homing_method=int(declare(self, "homing_method", defaults.homing_method)),
-            bringup_timeout=float(declare(self, "bringup_timeout", defaults.bringup_timeout)))
+            bringup_timeout=float(declare(self, "bringup_timeout", defaults.bringup_timeout)),
+            # SCHED_FIFO for the cycle, receive and finisher threads when the driver is a process of its own
+            # (the real robot's layout); in the composed layout the emulated drives are threads of this
+            # interpreter and must not be starved by them (DriverSettings.cycle_priority)
+            cycle_priority=int(declare(self, "cycle_priority",
+                                       SEPARATE_CYCLE_PRIORITY if rig.layout == "separate" else 0)),
+            # the pipelined cycle where the driver is its own process (docs/can.md); synchronous composed
+            pipelined=bool(declare(self, "pipelined_cycle", rig.layout == "separate")))
         auto_enable = bool(declare(self, "auto_enable", auto_enable_default))
         t = robot.topics
         self.names = robot.tendon_names
