@@ -30,34 +30,17 @@ sys.path.insert(0, str(HERE.parent))
 
 
 def _node(which: str, model: str):
-    import rclpy
-    from geometry_msgs.msg import Pose, PoseArray
     from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
 
     from tdcr.description import load_robot
-    from tdcr.nodes.common import SENSOR_QOS
 
-    robot = load_robot()
     if which == "estimator":
         from tdcr.nodes.estimator import EstimatorNode
 
         return EstimatorNode(parameter_overrides=[Parameter("model", value=model)])
-    node = rclpy.create_node("bench_relay")           # as bench/live_latency.py's relay
-    pub = node.create_publisher(PoseArray, "/bench/relay/tips", SENSOR_QOS)
+    from live_latency import relay_node
 
-    def cb(msg: JointState) -> None:
-        out = PoseArray()
-        out.header.stamp = msg.header.stamp
-        out.header.frame_id = robot.frames.base
-        for _ in range(2):
-            p = Pose()
-            p.orientation.w = 1.0
-            out.poses.append(p)
-        pub.publish(out)
-
-    node.create_subscription(JointState, robot.topics.tension, cb, SENSOR_QOS)
-    return node
+    return relay_node(load_robot())
 
 
 def _stages(node) -> dict[str, list[int]]:

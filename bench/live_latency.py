@@ -40,36 +40,39 @@ HERE = Path(__file__).resolve()
 RELAY_TOPIC = "/bench/relay/tips"
 
 
-def relay() -> int:
-    """The floor: a bare rclpy node that republishes each tension message as a PoseArray, same stamp."""
+def relay_node(robot):
+    """The floor: a bare rclpy node that republishes each tension message as a PoseArray, same stamp
+    (also bench/estimator_cost.py's baseline)."""
     import rclpy
     from geometry_msgs.msg import Pose, PoseArray
     from sensor_msgs.msg import JointState
 
-    from tdcr.description import load_robot
     from tdcr.nodes.common import SENSOR_QOS
+
+    node = rclpy.create_node("bench_relay")
+    pub = node.create_publisher(PoseArray, RELAY_TOPIC, SENSOR_QOS)
+
+    def cb(msg: JointState) -> None:
+        out = PoseArray()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = robot.frames.base
+        for _ in range(2):
+            p = Pose()
+            p.orientation.w = 1.0
+            out.poses.append(p)
+        pub.publish(out)
+
+    node.create_subscription(JointState, robot.topics.tension, cb, SENSOR_QOS)
+    return node
+
+
+def relay() -> int:
+    """The relay as a process of its own (tdcr.nodes.runner)."""
+    from tdcr.description import load_robot
     from tdcr.nodes.runner import run
 
     robot = load_robot()
-
-    def build():
-        node = rclpy.create_node("bench_relay")
-        pub = node.create_publisher(PoseArray, RELAY_TOPIC, SENSOR_QOS)
-
-        def cb(msg: JointState) -> None:
-            out = PoseArray()
-            out.header.stamp = msg.header.stamp
-            out.header.frame_id = robot.frames.base
-            for _ in range(2):
-                p = Pose()
-                p.orientation.w = 1.0
-                out.poses.append(p)
-            pub.publish(out)
-
-        node.create_subscription(JointState, robot.topics.tension, cb, SENSOR_QOS)
-        return [node]
-
-    return run(build, argv=["bench_relay"])
+    return run(lambda: [relay_node(robot)], argv=["bench_relay"])
 
 
 def default_model(tmp: Path) -> tuple[Path, str]:
