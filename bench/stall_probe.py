@@ -63,6 +63,12 @@ def rig_copy(name: str, out: Path) -> Path:
     return path
 
 
+def normal_priority() -> None:
+    """In a child before exec: back to normal priority (a SCHED_FIFO parent's children inherit its policy)."""
+    if hasattr(os, "sched_setscheduler"):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def summary(arrivals: list[tuple[float, float]]) -> dict:
     if len(arrivals) < 2:
         return {"received": len(arrivals)}
@@ -83,9 +89,14 @@ def main() -> int:
     ap.add_argument("--trial", action="store_true", help="run `tdcr trial run --campaign demo` meanwhile")
     ap.add_argument("--campaign", default="demo")
     ap.add_argument("--no-estimator", action="store_true")
+    ap.add_argument("--priority", type=int, default=70,
+                    help="SCHED_FIFO priority of this probe (default 70, above the stack's; 0: normal). A consumer "
+                         "that needs the samples on time runs as the sensor path does (rig file `realtime`); at "
+                         "normal priority the probe's own DDS thread waits behind the host's other work")
     args = ap.parse_args()
 
     from tdcr.launcher import DomainLock, ros_environment
+    from tdcr.rate import raise_process_priority
 
     lock = DomainLock()
     env = ros_environment(lock.domain)
@@ -151,13 +162,30 @@ def main() -> int:
             if time.monotonic() > deadline or up.poll() is not None:
                 raise SystemExit(f"stack did not come up (seen {seen}); log {tmp / 'up.log'}:\n"
                                  + (tmp / "up.log").read_text()[-3000:])
-        if args.trial:
-            trial = subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign",
-                                      args.campaign, "--out", str(tmp / "bags")], env=env,
-                                     stdout=open(tmp / "trial.log", "w"), stderr=subprocess.STDOUT)
+        trials_run = [0]
+
+        trial_starts: list[float] = []
+
+        def start_trial():
+            trials_run[0] += 1
+            trial_starts.append(time.time())
+            return subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign",
+                                     args.campaign, "--out", str(tmp / "bags")], env=env,
+                                    stdout=open(tmp / f"trial-{trials_run[0]}.log", "w"), stderr=subprocess.STDOUT,
+                                    preexec_fn=normal_priority)   # not the probe's SCHED_FIFO: as `tdcr up` runs it
+
+        def keep_trial_running():
+            # a campaign runs the whole measurement: the next one starts as one ends
+            nonlocal trial
+            if args.trial and (trial is None or trial.poll() is not None):
+                trial = start_trial()
+
+        keep_trial_running()
         end = time.monotonic() + args.warmup
         while time.monotonic() < end:
             ex.spin_once(timeout_sec=0.05)
+            keep_trial_running()
+        result["probe_priority"] = raise_process_priority(args.priority)
         for k in wanted:
             arrivals[k].clear()
             late[k].clear()
@@ -180,6 +208,7 @@ def main() -> int:
         t0 = time.monotonic()
         while time.monotonic() - t0 < args.seconds:
             ex.spin_once(timeout_sec=0.05)
+            keep_trial_running()
         recording[0] = False
         stop_ref.set()
         ref.join(1.0)
@@ -188,14 +217,19 @@ def main() -> int:
         result["reference_oversleep_ms"] = {"p50": round(float(np.percentile(o, 50)), 3),
                                             "p99": round(float(np.percentile(o, 99)), 3),
                                             "max": round(float(o.max()), 2)}
+        np.savez(tmp / "arrivals.npz", **{k: np.asarray(arrivals[k]) for k in wanted})   # (arrival, stamp) s
         for k in wanted:
             result[k] = summary(arrivals[k])
             if late[k]:
                 result[k]["callback_lag_p99_ms"] = round(float(np.percentile(late[k], 99) * 1e3), 3)
         load = os.getloadavg()
         result["load_avg_1m"] = round(load[0], 2)
-        if trial is not None:
-            result["trial_running_at_end"] = trial.poll() is None
+        if args.trial:
+            result["trial_running_at_end"] = trial is not None and trial.poll() is None
+            result["campaigns_started"] = trials_run[0]
+            np.save(tmp / "trial_starts.npy", np.asarray(trial_starts))
+        result["stack_priorities"] = [line.strip() for line in (tmp / "up.log").read_text().splitlines()
+                                      if "SCHED_FIFO" in line and ": " in line and not line.startswith("[up]")]
         for k in wanted:
             s = result[k]
             print(f"{k:12s} n={s.get('received', 0):6d} {s.get('rate_hz', 0):7.1f} Hz  p50 {s.get('p50_ms', float('nan')):7.2f}"

@@ -28,3 +28,13 @@ command_watchdog:
   timeout: 0.25
   release_tension: 0.3
   ramp_time: 0.5
+
+# SCHED_FIFO priorities of the sensor path's processes (tdcr.rig.RealtimeSettings, docs/timing.md), taken
+# once each is built where the OS allows it: give the lab user an rtprio limit
+# (/etc/security/limits.d: `@realtime - rtprio 98`) or CAP_SYS_NICE; else they run at normal priority
+# and their logs say so. The motor driver's SYNC cycle threads take 50/49/48 themselves.
+realtime:
+  loadcell: 55
+  motor_driver: 45
+  mocap: 45
+  estimator: 50

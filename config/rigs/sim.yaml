@@ -32,3 +32,11 @@ command_watchdog:
   timeout: 1.0
   release_tension: 0.3
   ramp_time: 0.5
+
+# SCHED_FIFO priorities of the sensor path's processes (tdcr.rig.RealtimeSettings, docs/timing.md), taken
+# once each is built and only where the OS allows it (else normal priority, said in its log): the
+# emulated devices first, as hardware keeps its own time; the estimator last. 0 or absent: normal.
+realtime:
+  sim_rig: 60
+  mocap: 45
+  estimator: 50

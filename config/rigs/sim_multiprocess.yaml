@@ -27,3 +27,12 @@ command_watchdog:
   timeout: 0.25
   release_tension: 0.3
   ramp_time: 0.5
+
+# SCHED_FIFO priorities of the sensor path's processes (tdcr.rig.RealtimeSettings, docs/timing.md): as
+# on the robot (config/rigs/real.yaml), plus the emulated devices above them, as hardware keeps its own time.
+realtime:
+  sim_rig: 60
+  loadcell: 55
+  motor_driver: 45
+  mocap: 45
+  estimator: 50

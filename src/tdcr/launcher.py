@@ -26,6 +26,8 @@ from importlib.util import find_spec
 from pathlib import Path
 from typing import IO
 
+from tdcr.rate import PRIORITY_ENV
+
 
 def ros_environment(domain_id: int | None = None, *, debug: bool = False) -> dict[str, str]:
     """The process environment every ROS process of this stack gets. DDS stays on loopback.
@@ -121,6 +123,7 @@ class NodeSpec:
     module: str
     args: list[str] = field(default_factory=list)
     required: bool = True
+    priority: int = 0          # SCHED_FIFO once built (rig.realtime; tdcr.rate.raise_process_priority), 0: normal
 
     def available(self) -> bool:
         return find_spec(self.module) is not None
@@ -157,19 +160,21 @@ class ProcessGroup:
             if not spec.available():
                 self.log(f"[up] {spec.name}: not there yet ({spec.module} is not installed), skipped")
                 continue
-            self.log(f"[up] starting {spec.name}: {' '.join(spec.command()[1:])}")
+            self.log(f"[up] starting {spec.name}: {' '.join(spec.command()[1:])}"
+                     + (f" (SCHED_FIFO {spec.priority} once built)" if spec.priority else ""))
+            env = self.env if not spec.priority else {**self.env, PRIORITY_ENV: str(spec.priority)}
             # Own process group, so a Ctrl-C at the terminal reaches the supervisor first, which then
             # stops the children in order.
             path = self.log_path(spec.name)
             if path is None:
-                self.procs[spec.name] = subprocess.Popen(spec.command(), env=self.env, start_new_session=True)
+                self.procs[spec.name] = subprocess.Popen(spec.command(), env=env, start_new_session=True)
                 continue
             out = self._files[spec.name] = open(path, "w", buffering=1)
             if not self.verbose:      # straight into the file: the log survives a crash of the supervisor
-                self.procs[spec.name] = subprocess.Popen(spec.command(), env=self.env, start_new_session=True,
+                self.procs[spec.name] = subprocess.Popen(spec.command(), env=env, start_new_session=True,
                                                          stdout=out, stderr=subprocess.STDOUT)
                 continue
-            proc = subprocess.Popen(spec.command(), env=self.env, start_new_session=True, stdout=subprocess.PIPE,
+            proc = subprocess.Popen(spec.command(), env=env, start_new_session=True, stdout=subprocess.PIPE,
                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
             self.procs[spec.name] = proc
             pump = threading.Thread(target=self._tee, args=(spec.name, proc.stdout, out), daemon=True,

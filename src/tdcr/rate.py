@@ -45,3 +45,64 @@ def raise_thread_priority(priority: int) -> str:
     except (PermissionError, OSError) as err:
         return f"normal priority (SCHED_FIFO {priority} refused: {err.strerror or err})"
     return f"SCHED_FIFO {priority}"
+
+
+PRIORITY_ENV = "TDCR_SCHED_FIFO"   # the launcher's way to hand a node process its priority (NodeSpec.priority)
+
+# Threads that run above their process's priority once it takes one: native thread id -> offset.
+_ranks: dict[int, int] = {}
+_process_priority = 0
+
+
+def rank_this_thread(offset: int) -> str:
+    """Run the calling thread `offset` above its process's SCHED_FIFO priority (rig file `realtime`):
+    the threads where a sample is made or first received (the emulated DAQ's clock, the load-cell
+    receive thread), so in a process whose threads all share one interpreter lock they are the ones
+    that get a CPU first. Applied at once if the process has its priority already, else when it takes
+    it (`raise_process_priority`); a process at normal priority leaves the thread there too."""
+    import threading
+
+    tid = threading.get_native_id()
+    _ranks[tid] = int(offset)
+    if _process_priority > 0:
+        return raise_thread_priority(_process_priority + int(offset))
+    return "normal priority (its process has none)"
+
+
+def raise_process_priority(priority: int) -> str:
+    """Run every thread of this process that is at normal priority under SCHED_FIFO at `priority`,
+    as a robot PC runs its sensor drivers and controllers, so the machine's other work (recording,
+    the live view, a training job) cannot delay a sample. Called once a node is built (tdcr.nodes.runner):
+    its start-up (imports, numba, a model) ran at normal priority; threads started from now on inherit
+    the policy of the thread that starts them. Threads that already took a SCHED_FIFO priority of their
+    own (the SYNC cycle) keep it. What it gives up on is said in the returned text, as for
+    `raise_thread_priority`; `TDCR_RT=0` leaves every thread at normal priority (comparison runs)."""
+    import os
+
+    if not hasattr(os, "sched_setscheduler") or priority <= 0:
+        return "normal priority"
+    if os.environ.get("TDCR_RT") == "0":
+        return "normal priority (TDCR_RT=0)"
+    global _process_priority
+    param = os.sched_param(priority)
+    raised = 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    try:
+        for tid in tids:
+            try:
+                if tid in _ranks:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(min(98, priority + _ranks[tid])))
+                elif os.sched_getscheduler(tid) != os.SCHED_OTHER:
+                    continue
+                else:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+                raised += 1
+            except ProcessLookupError:     # a thread that ended meanwhile
+                continue
+    except (PermissionError, OSError) as err:
+        return f"normal priority (SCHED_FIFO {priority} refused: {err.strerror or err})"
+    _process_priority = priority
+    return f"SCHED_FIFO {priority} ({raised} threads)"

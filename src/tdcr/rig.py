@@ -51,6 +51,24 @@ class CommandWatchdogSettings(_Model):
     ramp_time: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.5          # s
 
 
+Priority = Annotated[int, Field(ge=0, le=98)]
+
+
+class RealtimeSettings(_Model):
+    """SCHED_FIFO priority (1-98; 0: normal) of each process on the sensor path, all its threads, taken
+    once the node is built (tdcr.rate.raise_process_priority) where the OS allows it (CAP_SYS_NICE or an
+    rtprio limit; else it stays at normal priority and its log says why). The emulated devices stand
+    for hardware with clocks of their own, so they come first; then the nodes that stamp and publish
+    samples; then the estimator. Recording, the monitor, the live view and the trial runner stay at
+    normal priority: they buffer (docs/DESIGN.md, QoS) and have no deadline of their own."""
+
+    sim_rig: Priority = 0         # the emulated devices (composed layout: with both CAN nodes)
+    loadcell: Priority = 0
+    motor_driver: Priority = 0    # its SYNC cycle threads take their own (can.settings.cycle_priority)
+    mocap: Priority = 0
+    estimator: Priority = 0
+
+
 # CAN interfaces whose bus exists only inside one process (python-can `virtual`).
 IN_PROCESS_INTERFACES = ("virtual",)
 
@@ -78,6 +96,7 @@ class RigSettings(_Model):
     mocap: MocapSettings = MocapSettings()
     live_view: LiveViewSettings = LiveViewSettings()
     command_watchdog: CommandWatchdogSettings = CommandWatchdogSettings()
+    realtime: RealtimeSettings = RealtimeSettings()
 
     @model_validator(mode="before")
     @classmethod
@@ -95,7 +114,6 @@ class RigSettings(_Model):
             raise ValueError(f"layout 'separate' needs a CAN bus that crosses processes; "
                              f"'{self.can.interface}' exists inside one process only (use tdcr_loopback)")
         return self
-    command_watchdog: CommandWatchdogSettings = CommandWatchdogSettings()
 
 
 def load_rig(name_or_path: str | Path = "sim") -> RigSettings:

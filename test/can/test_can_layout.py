@@ -34,8 +34,23 @@ def test_rig_files_differ_only_in_bus_and_motive():
     assert sim.layout == real.layout == "separate"
     assert sim.can.interface == "tdcr_loopback" and real.can.interface == "socketcan"
     assert sim.can.bitrate == real.can.bitrate
-    same = {k for k in sim.model_dump() if k not in ("emulated", "can", "mocap")}
+    same = {k for k in sim.model_dump() if k not in ("emulated", "can", "mocap", "realtime")}
     assert all(getattr(sim, k) == getattr(real, k) for k in same)
+    # the same SCHED_FIFO priorities for the nodes; only the emulated devices' process is not on the robot
+    assert sim.realtime.model_copy(update={"sim_rig": 0}) == real.realtime
+    assert real.realtime.loadcell > 0 and real.realtime.sim_rig == 0
+
+
+def test_realtime_priorities_out_of_range_are_a_config_error(tmp_path):
+    from tdcr.errors import ConfigError
+
+    path = tmp_path / "bad.yaml"
+    path.write_text("emulated: true\nrealtime:\n  loadcell: 120\n")
+    with pytest.raises(ConfigError, match="realtime.loadcell"):
+        load_rig(path)
+    path.write_text("emulated: true\nrealtime:\n  recorder: 50\n")    # only the sensor path takes one
+    with pytest.raises(ConfigError, match="realtime.recorder"):
+        load_rig(path)
 
 
 def test_separate_driver_and_loadcell_processes_on_emulated_devices(ros_context, executor, node_process, robot):

@@ -96,8 +96,10 @@ def test_bring_up_and_cycle_frames_follow_cia301_and_cia402(robot, bus_rig):
         _velocity, error, mode = spec.TPDO2.unpack(bytes(tpdo2[-1].data))
         assert error == 0 and mode == spec.MODE_PROFILE_POSITION
         assert target == position                       # enabled holding where it is
-        # every TPDO1 answers a SYNC (transmission type 1): never more TPDO1s than SYNCs before them
-        syncs = [m.timestamp for m in sniffer.of(spec.SYNC_COB, t_enabled)]
+        # every TPDO1 answers a SYNC (transmission type 1): never more TPDO1s than SYNCs before them,
+        # counting the SYNC still in flight at the mark (sent before it, answered after it)
+        before = [m for m in sniffer.frames[:t_enabled] if m.arbitration_id == spec.SYNC_COB and not m.is_error_frame]
+        syncs = [m.timestamp for m in before[-1:] + sniffer.of(spec.SYNC_COB, t_enabled)]
         assert all(sum(s <= m.timestamp for s in syncs) >= k for k, m in enumerate(tpdo1[:-1], 1))
 
 

@@ -1,5 +1,6 @@
 """`tdcr up` brings the stack up as processes and stops all of them cleanly on SIGTERM / Ctrl-C."""
 
+import os
 import signal
 import socket
 import subprocess
@@ -46,6 +47,36 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _fifo_allowed() -> bool:
+    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def _check_priorities(children: list[int], rig) -> None:
+    """The rig file's `realtime` priorities: the sensor path's processes run SCHED_FIFO at them, every
+    thread (where this host allows it), the rest at normal priority."""
+    wanted = yaml.safe_load(rig.read_text())["realtime"]
+    by_node = {}
+    for pid in children:
+        cmd = open(f"/proc/{pid}/cmdline").read().split("\0")
+        module = next((c for c in cmd if c.startswith("tdcr.nodes.")), "")
+        by_node[module.rsplit(".", 1)[-1]] = pid
+    assert {"sim_rig", "mocap", "monitor"} <= set(by_node), by_node
+    fifo = _fifo_allowed()
+    deadline = time.monotonic() + 20          # a node takes its priority once built
+    for name in ("sim_rig", "mocap"):
+        pid = by_node[name]
+        want = (os.SCHED_FIFO, wanted[name]) if fifo else (os.SCHED_OTHER, 0)
+        while True:
+            got = [(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+                   for t in os.listdir(f"/proc/{pid}/task")]
+            if all(g == want for g in got) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
+        assert all(g == want for g in got), (name, want, got)
+    assert os.sched_getscheduler(by_node["monitor"]) == os.SCHED_OTHER
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_up_runs_stack_and_stops_cleanly(sig, ros_domain, ros_context, executor, tmp_path):
     import rclpy
@@ -82,6 +113,7 @@ def test_up_runs_stack_and_stops_cleanly(sig, ros_domain, ros_context, executor,
             assert all(-1.0 < a < 0.001 for a in ages[-50:]), (key, ages[-50:])
         children = _children(up.pid)
         assert children, "tdcr up started no processes"
+        _check_priorities(children, rig)
         up.send_signal(sig)
         assert up.wait(30) == 0, (tmp_path / "up.log").read_text()
         time.sleep(0.2)

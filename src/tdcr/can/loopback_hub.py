@@ -163,6 +163,13 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:
         print(f"tdcr_loopback hub {host}:{port}: {err}", file=sys.stderr)
         return 3
+    # The hub is the emulated wire: it runs at the priority of the devices' process that started it (the
+    # launcher's TDCR_SCHED_FIFO, rig file `realtime.sim_rig`), else every frame waits behind the host's
+    # normal-priority work between two SCHED_FIFO processes.
+    from tdcr.rate import PRIORITY_ENV, raise_process_priority
+
+    if os.environ.get(PRIORITY_ENV, "").isdigit():
+        raise_process_priority(int(os.environ[PRIORITY_ENV]))
     parent = os.getppid()
 
     def orphan_watch() -> None:          # the process that started us is gone: stop with it

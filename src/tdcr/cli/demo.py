@@ -32,6 +32,7 @@ def _demo(args) -> int:
     from tdcr.launcher import DomainLock, ProcessGroup, ros_environment, run_log_dir
     from tdcr.learning.artifact import load_model
     from tdcr.paths import bags_dir, models_dir
+    from tdcr.rig import load_rig
     from tdcr.stack import stack_specs
 
     robot = load_robot(args.robot)
@@ -42,7 +43,8 @@ def _demo(args) -> int:
     env = ros_environment(lock.domain, debug=getattr(args, "debug", False))
     log_dir = args.log_dir or run_log_dir(name)
     print(f"[demo] robot {robot.name}; model {model_path}; ROS_DOMAIN_ID={lock.domain} (LOCALHOST discovery)")
-    group = ProcessGroup(stack_specs(rig="sim", robot=args.robot, emulated=True, estimate=True, model=model_path),
+    group = ProcessGroup(stack_specs(rig="sim", robot=args.robot, emulated=True, estimate=True, model=model_path,
+                                     realtime=load_rig("sim").realtime),
                          env=env, log_dir=log_dir, verbose=args.verbose,
                          log=lambda m: print(m.replace("[up]", "[demo]"), flush=True))
     live: dict = {"total_length": robot.total_length, "log_dir": str(log_dir)}

@@ -70,7 +70,7 @@ def _up(args) -> int:
           f"Motive {rig.mocap.server_address}); ROS_DOMAIN_ID={env.get('ROS_DOMAIN_ID', '0')}, "
           f"discovery {env['ROS_AUTOMATIC_DISCOVERY_RANGE']}", flush=True)
     specs = stack_specs(rig=args.rig, robot=args.robot, emulated=rig.emulated, record=args.record,
-                        estimate=not args.no_estimator, model=args.model, layout=rig.layout,
+                        estimate=not args.no_estimator, model=args.model, layout=rig.layout, realtime=rig.realtime,
                         live_view=rig.live_view.enabled and not args.no_live_view)
     if rig.live_view.enabled and not args.no_live_view:
         print(f"[up] live view: open ws://{rig.live_view.host}:{rig.live_view.port} in Foxglove "

@@ -93,6 +93,15 @@ def _serve(conn, factory: Callable[..., Any], kwargs: dict, first: np.ndarray) -
     except Exception as err:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
+    # The emulated robot's physics runs at the emulated devices' priority (the launcher's TDCR_SCHED_FIFO,
+    # rig file `realtime.sim_rig`), taken after its start-up: the rig's twin thread waits for each
+    # solve, and behind the host's normal-priority work (a trial process starting) it waited 0.3 s.
+    import os
+
+    from tdcr.rate import PRIORITY_ENV, raise_process_priority
+
+    if os.environ.get(PRIORITY_ENV, "").isdigit():
+        raise_process_priority(int(os.environ[PRIORITY_ENV]))
     while True:
         try:
             req = conn.recv()
