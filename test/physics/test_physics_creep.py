@@ -135,3 +135,21 @@ def test_a_failed_solve_does_not_advance_the_creep():
     with pytest.raises(PhysicsError):
         twin.update(np.full(6, 1e4), t=5.0)                    # far beyond the robot's range
     np.testing.assert_array_equal(twin.creep.v, before)
+
+
+def test_step_curvatures_are_the_log_map_of_the_relative_rotation():
+    """The creep state's input per step: axis * angle of R_k^T R_{k+1} over h, checked against scipy's
+    rotation vector (an independent log map), up to bends of ~170 degrees per step."""
+    from scipy.spatial.transform import Rotation
+
+    from tdcr.physics.creep import step_curvatures
+
+    rng = np.random.default_rng(3)
+    for spread in (1e-7, 0.05, 1.0):
+        rv = np.cumsum(rng.normal(0.0, spread, (31, 3)), axis=0)
+        rot = Rotation.from_rotvec(rv).as_matrix()
+        hs = rng.uniform(0.002, 0.01, 30)
+        want = np.stack([Rotation.from_matrix(rot[k].T @ rot[k + 1]).as_rotvec()[:2] / hs[k] for k in range(30)])
+        np.testing.assert_allclose(step_curvatures(rot, hs), want, rtol=1e-9, atol=1e-9)
+    straight = np.repeat(np.eye(3)[None], 5, axis=0)
+    assert np.array_equal(step_curvatures(straight, np.full(4, 0.01)), np.zeros((4, 2)))

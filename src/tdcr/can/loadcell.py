@@ -26,7 +26,7 @@ from tdcr.description import RobotDescription
 from tdcr.errors import ConfigError
 from tdcr.health import RateMeter
 from tdcr.interfaces import Health, TensionSample
-from tdcr.rate import raise_thread_priority
+from tdcr.rate import rank_this_thread
 from tdcr.timebase import CounterClock
 
 STATUS_OVER_RANGE = 0x01
@@ -41,6 +41,8 @@ REMOTE = "remote"
 EXTENDED = "extended_id"
 UNPAIRED = "unpaired"            # a frame whose partner (same counter) never came
 RECENT_LOSS = 10.0               # s a loss keeps the diagnostics at WARN
+
+RX_RANK = 1   # the receive thread, above its process's SCHED_FIFO priority (tdcr.rate.rank_this_thread)
 
 
 @dataclass(frozen=True)
@@ -134,8 +136,10 @@ class LoadCellReader(can.Listener):
         self._loss_time = 0.0
         self._tare_lock = threading.Lock()
         self._tare_buf: list[np.ndarray] | None = None
-        self.rx_priority_wanted = 0  # SCHED_FIFO for the python-can receive thread (the node sets RX_PRIORITY)
-        self.rx_priority = "normal"
+        # the python-can receive thread decodes and publishes each sample: RX_RANK above its process's
+        # SCHED_FIFO priority (tdcr.rate.rank_this_thread; the node process takes rig.realtime.loadcell)
+        self.rx_rank = RX_RANK
+        self.rx_priority = "not received yet"
         self._rx_thread = 0
         self._tare_want = 0
         self._tare_done = threading.Event()
@@ -151,10 +155,10 @@ class LoadCellReader(can.Listener):
         self.last_dropped = f"0x{msg.arbitration_id:03X} [{msg.dlc}] {bytes(msg.data).hex()}: {why}"
 
     def on_message_received(self, msg: can.Message) -> None:
-        if self.rx_priority_wanted and self._rx_thread != threading.get_ident():
-            # the receive thread publishes the samples: SCHED_FIFO (tdcr.rate), taken on its first frame
+        if self.rx_rank and self._rx_thread != threading.get_ident():
+            # the receive thread publishes the samples: ranked above its process (tdcr.rate), on its first frame
             self._rx_thread = threading.get_ident()
-            self.rx_priority = raise_thread_priority(self.rx_priority_wanted)
+            self.rx_priority = rank_this_thread(self.rx_rank)
         self.feed(msg)
 
     def feed(self, msg: can.Message) -> TensionSample | None:

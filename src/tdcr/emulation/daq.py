@@ -24,9 +24,15 @@ import numpy as np
 
 from tdcr.can.loadcell import STATUS_ADC_FAULT, STATUS_OVER_RANGE, STATUS_RESTARTED, LoadCellCodec
 from tdcr.description import RobotDescription
+from tdcr.rate import rank_this_thread
 
 DEFAULT_PPM = 50.0        # crystal rate error of the emulated DAQ
 MAX_BACKLOG = 0.9         # s of due samples a late sender still sends (kept under one counter wrap, 1.07 s)
+
+# The emulated devices' clocks (the DAQ's sampling, the drives' tick in emulation/rig.py) run this far
+# above their process's SCHED_FIFO priority (rig file `realtime.sim_rig`; tdcr.rate.rank_this_thread):
+# a sample is made on time before anything else in the interpreter gets a CPU (docs/can.md, "Scheduling").
+CLOCK_RANK = 2
 
 
 class EmulatedDaq:
@@ -113,6 +119,7 @@ class EmulatedDaq:
     def _run(self) -> None:
         # Sample k is due at t0 + k / rate on the host's monotonic clock; its wall time is the same
         # instant on the wall clock (the one CAN receive stamps and ROS stamps use).
+        rank_this_thread(CLOCK_RANK)       # the DAQ's crystal: first to a CPU in its process
         t0 = time.monotonic()
         wall0 = time.time() - t0
         k = 0

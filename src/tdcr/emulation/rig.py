@@ -27,29 +27,26 @@ import numpy as np
 
 from tdcr.description import RobotDescription
 from tdcr.emulation.asbuilt import build_emulated_robot
-from tdcr.emulation.daq import EmulatedDaq
+from tdcr.emulation.daq import CLOCK_RANK, EmulatedDaq
 from tdcr.emulation.drive import EmulatedDrive
 from tdcr.emulation.network import EmulatorNetwork
 from tdcr.errors import CanError, PhysicsError
 from tdcr.interfaces import Health
-from tdcr.rate import raise_thread_priority, run_at_fixed_rate
+from tdcr.rate import rank_this_thread, run_at_fixed_rate
 from tdcr.rig import RigSettings, load_rig
 
 log = logging.getLogger(__name__)
 
 TWIN_MIN_CHANGE = 1e-4     # N: tensions closer than this to the last solved ones reuse its shape
-# SCHED_FIFO of the emulated devices' tick loop (tdcr.rate.raise_thread_priority); 0 = normal priority:
-# 45 gave no measurable gain in bench/stall_probe.py pairs (docs/can.md, "Stalls"), so it is off
-DEVICE_PRIORITY = 0
 CREEP_RESOLVE_PERIOD = 0.1  # s: a creeping twin (shortest retardation time ~2 s) is re-solved this often at rest
 
 
 class _Loop:
     """A fixed-rate thread with absolute deadlines; records intervals and its own CPU time."""
 
-    def __init__(self, name: str, rate: float, body, *, priority: int = 0) -> None:
+    def __init__(self, name: str, rate: float, body, *, rank: int = 0) -> None:
         self.name, self.period, self._body = name, 1.0 / rate, body
-        self.priority = priority         # SCHED_FIFO priority of the thread (0: normal)
+        self.rank = rank                 # above the process's SCHED_FIFO priority (tdcr.rate.rank_this_thread)
         self.intervals: deque[float] = deque(maxlen=2000)
         self.cpu = 0.0
         self.runs = 0
@@ -67,8 +64,8 @@ class _Loop:
             self._thread.join(timeout=5.0)
 
     def _run(self) -> None:
-        if self.priority:
-            log.info("emulated rig loop %s: %s", self.name, raise_thread_priority(self.priority))
+        if self.rank:
+            rank_this_thread(self.rank)
         self._last = time.monotonic()
         run_at_fixed_rate(self.period, self._once, self._stop, on_late=self._fell_behind)
 
@@ -154,8 +151,8 @@ class EmulatedRig:
             self.motive = MotiveServer(robot, tips=self.tips, local_address=self.rig.mocap.local_address,
                                        command_port=cmd, data_port=data, multicast=self.rig.mocap.multicast,
                                        multicast_group=self.rig.mocap.multicast_group, rng=self.rng)
-        # the devices' own clock (drives, DAQ sampling): DEVICE_PRIORITY > 0 runs it under SCHED_FIFO
-        self._tick = _Loop("tick", robot.loadcells.rate, self._tick_body, priority=DEVICE_PRIORITY)
+        # the devices' own clock (drives, DAQ sampling): CLOCK_RANK above the process's priority
+        self._tick = _Loop("tick", robot.loadcells.rate, self._tick_body, rank=CLOCK_RANK)
         self._twin_loop = _Loop("twin", robot.mocap.rate, self._twin_body)
         self.running = False
         self._t_start = 0.0

@@ -108,7 +108,7 @@ def _quiet(progress: Callable[[], int], *, limit: float = 3.0, idle_for: float =
             last, since = now, time.monotonic()
 
 
-SWITCH_INTERVAL = 0.001     # s; Python's default is 5 ms
+SWITCH_INTERVAL = 0.0003     # s; Python's default is 5 ms
 
 
 def share_interpreter_lock() -> None:

@@ -610,3 +610,28 @@ def equilibrium(h0, chords, t_act, tau_prev, mu, mu_s, mtip, tol, max_iter, fd_s
                 chords[k, i, 1] = b
                 chords[k, i, 2] = np.sqrt(zz)
     return h0, res, iters, max_passes, STATUS_CHORDS, jac_valid
+
+
+@njit(cache=True)
+def step_curvatures(rotations, hs):
+    """(n, 2) 1/m: mean bending curvature (body x, y) of each integration step, the log map of
+    R_k^T R_{k+1} (axis * angle) over the step length, from the node frames rotations (n + 1, 3, 3).
+    The creep state's input (tdcr.physics.creep), once per twin step."""
+    n = hs.shape[0]
+    out = np.empty((n, 2))
+    for k in range(n):
+        r0 = rotations[k]
+        r1 = rotations[k + 1]
+        a = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                a[i, j] = r0[0, i] * r1[0, j] + r0[1, i] * r1[1, j] + r0[2, i] * r1[2, j]
+        vx = 0.5 * (a[2, 1] - a[1, 2])
+        vy = 0.5 * (a[0, 2] - a[2, 0])
+        vz = 0.5 * (a[1, 0] - a[0, 1])
+        sin = np.sqrt(vx * vx + vy * vy + vz * vz)
+        cos = 0.5 * (a[0, 0] + a[1, 1] + a[2, 2] - 1.0)
+        scale = np.arctan2(sin, cos) / sin if sin > 1e-12 else 1.0
+        out[k, 0] = vx * scale / hs[k]
+        out[k, 1] = vy * scale / hs[k]
+    return out

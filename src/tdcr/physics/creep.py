@@ -23,17 +23,13 @@ import numpy as np
 
 from tdcr.description import PronyTerm
 from tdcr.errors import PhysicsError
+from tdcr.physics import cosserat
 
 
 def step_curvatures(rotations: np.ndarray, hs: np.ndarray) -> np.ndarray:
-    """(n, 2) 1/m: mean bending curvature (body x, y) of each step, from the node frames (K, 3, 3)."""
-    a = np.einsum("kji,kjl->kil", rotations[:-1], rotations[1:])      # R_k^T R_{k+1}
-    vee = 0.5 * np.stack([a[:, 2, 1] - a[:, 1, 2], a[:, 0, 2] - a[:, 2, 0], a[:, 1, 0] - a[:, 0, 1]], axis=1)
-    sin = np.linalg.norm(vee, axis=1)
-    cos = 0.5 * (np.trace(a, axis1=1, axis2=2) - 1.0)
-    angle = np.arctan2(sin, cos)
-    scale = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0)   # log map: axis * angle
-    return (vee[:, :2] * scale[:, None]) / hs[:, None]
+    """(n, 2) 1/m: mean bending curvature (body x, y) of each step, from the node frames (K, 3, 3):
+    the log map of R_k^T R_{k+1} over the step length (a compiled kernel, tdcr.physics.cosserat)."""
+    return cosserat.step_curvatures(np.ascontiguousarray(rotations, dtype=float), np.asarray(hs, dtype=float))
 
 
 class Creep:
@@ -73,7 +69,7 @@ class Creep:
         """(n, 2) 1/m, sum_j f_j u_vj: what the rod kernels add to m / EI0."""
         if not self.active:
             return np.zeros((self.n_steps, 2))
-        return np.einsum("j,jnc->nc", self.fractions, self.v)
+        return (self.fractions @ self.v.reshape(len(self.fractions), -1)).reshape(self.n_steps, 2)
 
     def transition(self, dt: float) -> np.ndarray:
         """(J, J) state transition exp(A dt)."""
@@ -88,7 +84,8 @@ class Creep:
         elastic = curvature - self.viscous()                            # m / EI0
         u_inf = elastic / (1.0 - self.fractions.sum())                  # fixed point of every u_vj
         phi = self.transition(dt)
-        self.v = u_inf[None] + np.einsum("ij,jnc->inc", phi, self.v - u_inf[None])
+        j = len(self.fractions)
+        self.v = u_inf[None] + (phi @ (self.v - u_inf[None]).reshape(j, -1)).reshape(self.v.shape)
 
     def relax(self, dt: float) -> None:
         """Advance by dt [s] with no load on the robot (m = 0): the curvature recovers towards straight."""
