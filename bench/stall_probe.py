@@ -2,21 +2,27 @@
 
 Starts `tdcr up` (emulated rig, every node, the estimator) in a ROS domain of its own, on a copy of the
 chosen rig file with free ports (Motive, and the CAN hub for the separate layout), optionally runs a
-trial campaign (`tdcr trial run --campaign demo`, recorded) while it measures, and subscribes raw to
-/tdcr/tendon/tension, /tdcr/motor/state, /tdcr/mocap/tips and /tdcr/estimate/tips. For each: arrival
-- header stamp (p50 / p99 / max), arrival = the middleware's reception time of the sample (rmw
-`received_timestamp`, not when this Python process got round to its callback: on a loaded host a Python
-subscriber's own backlog would otherwise dominate; that lag is reported as `callback_lag_p99_ms`), the
-largest gap between arrivals, the count and rate. A stall
-anywhere upstream (the interpreter lock held by a solve, a garbage collection, a blocked callback)
-shows as a latency tail and a gap. The probe keeps its own garbage collector frozen and does nothing
-but read the stamp (bytes 4..12 of the CDR), so its own stalls stay out of the figures.
+trial campaign (`--trial`: `tdcr trial run --campaign paper`, recorded, at normal priority as an operator
+starts it; a campaign that ends is started again, so one runs through the whole measurement), and
+subscribes raw to /tdcr/tendon/tension, /tdcr/motor/state, /tdcr/mocap/tips and /tdcr/estimate/tips.
+For each: arrival - header stamp (p50 / p99 / max), arrival = the middleware's reception time of the
+sample (rmw `received_timestamp`, not when this Python process got round to its callback, which is
+reported as `callback_lag_p99_ms`), the largest gap between arrivals, the count and rate. A stall
+anywhere upstream (the interpreter lock held by a solve, a garbage collection, a blocked callback, a
+process that cannot get a CPU) shows as a latency tail and a gap.
 
-    python bench/stall_probe.py [--rig sim|sim_multiprocess|PATH] [--seconds 60] [--trial] [--warmup 5]
+The probe is a consumer that needs the samples on time, so it runs as the sensor path does: under
+SCHED_FIFO (`--priority`, default 70, above the stack's rig-file priorities; 0: normal), with its own
+garbage collector frozen, doing nothing but read the stamp (bytes 4..12 of the CDR). Also reported: how
+late the probe wakes from a 1 ms sleep (the host's scheduling latency, a floor for every figure), the
+priorities the stack's processes took (their logs), and arrivals.npz / trial_starts.npy in the
+temporary folder for a closer look. `--campaign demo` (14 s) starts a new campaign process every 14 s:
+each Python process start stalls the sensor path for tens to hundreds of ms on this host (docs/can.md,
+"Scheduling"), which the default campaign (about 2 min) keeps out of the window.
 
-Run it WITHOUT nice: the stack's processes inherit the probe's niceness, and a niced stack on a loaded
-host measures the other jobs, not the stack. Also reported: how late the probe itself wakes from a
-1 ms sleep (the host's scheduling latency, a floor for every figure).
+    python bench/stall_probe.py [--rig sim|sim_multiprocess|PATH] [--seconds 60] [--trial] [--warmup 8]
+
+Run it WITHOUT nice: the stack's processes inherit the probe's niceness.
 Targets (issue 13, whole stack up and a trial running): tension p99 <= 3 ms, estimate p99 <= 5 ms.
 Ends with one JSON line.
 """
@@ -69,6 +75,20 @@ def normal_priority() -> None:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
+def stack_priorities(up_log: Path) -> list[str]:
+    """What each node process took ("sim_rig: SCHED_FIFO 60 (25 threads)"), from its log in the run's folder."""
+    import re
+
+    found = re.search(r"node logs: (\S+)/<node>.log", up_log.read_text())
+    if not found:
+        return []
+    lines = []
+    for log in sorted(Path(found.group(1)).glob("*.log")):
+        lines += [ln.strip() for ln in log.read_text(errors="replace").splitlines()
+                  if re.match(r"^\w+: (SCHED_FIFO|normal priority)", ln)]
+    return lines
+
+
 def summary(arrivals: list[tuple[float, float]]) -> dict:
     if len(arrivals) < 2:
         return {"received": len(arrivals)}
@@ -85,9 +105,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rig", default="sim")
     ap.add_argument("--seconds", type=float, default=60.0)
-    ap.add_argument("--warmup", type=float, default=5.0, help="s after every topic flows before measuring")
-    ap.add_argument("--trial", action="store_true", help="run `tdcr trial run --campaign demo` meanwhile")
-    ap.add_argument("--campaign", default="demo")
+    ap.add_argument("--warmup", type=float, default=8.0,
+                    help="s after every topic flows (and the campaign started) before measuring")
+    ap.add_argument("--trial", action="store_true", help="run `tdcr trial run --campaign CAMPAIGN` meanwhile")
+    ap.add_argument("--campaign", default="paper", help="trial campaign (default paper: about 2 min)")
     ap.add_argument("--no-estimator", action="store_true")
     ap.add_argument("--priority", type=int, default=70,
                     help="SCHED_FIFO priority of this probe (default 70, above the stack's; 0: normal). A consumer "
@@ -149,7 +170,8 @@ def main() -> int:
     for key in wanted:
         attr, typ = TOPICS[key]
         node.create_subscription(types[typ], getattr(robot.topics, attr), sink(key), qos, raw=True)
-    result: dict = {"bench": "stall_probe", "rig": args.rig, "trial": args.trial, "seconds": args.seconds}
+    result: dict = {"bench": "stall_probe", "rig": args.rig, "trial": args.trial, "seconds": args.seconds,
+                    "campaign": args.campaign if args.trial else None}
     trial = None
     try:
         seen = {k: 0 for k in wanted}
@@ -228,8 +250,7 @@ def main() -> int:
             result["trial_running_at_end"] = trial is not None and trial.poll() is None
             result["campaigns_started"] = trials_run[0]
             np.save(tmp / "trial_starts.npy", np.asarray(trial_starts))
-        result["stack_priorities"] = [line.strip() for line in (tmp / "up.log").read_text().splitlines()
-                                      if "SCHED_FIFO" in line and ": " in line and not line.startswith("[up]")]
+        result["stack_priorities"] = stack_priorities(tmp / "up.log")
         for k in wanted:
             s = result[k]
             print(f"{k:12s} n={s.get('received', 0):6d} {s.get('rate_hz', 0):7.1f} Hz  p50 {s.get('p50_ms', float('nan')):7.2f}"
