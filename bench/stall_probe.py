@@ -192,7 +192,7 @@ def main() -> int:
             trials_run[0] += 1
             trial_starts.append(time.time())
             return subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign",
-                                     args.campaign, "--out", str(tmp / "bags")], env=env,
+                                     args.campaign, "--all-payloads", "--out", str(tmp / "bags")], env=env,
                                     stdout=open(tmp / f"trial-{trials_run[0]}.log", "w"), stderr=subprocess.STDOUT,
                                     preexec_fn=normal_priority)   # not the probe's SCHED_FIFO: as `tdcr up` runs it
 
@@ -249,6 +249,10 @@ def main() -> int:
         if args.trial:
             result["trial_running_at_end"] = trial is not None and trial.poll() is None
             result["campaigns_started"] = trials_run[0]
+            failed = [log.name for log in sorted(tmp.glob("trial-*.log")) if "error:" in log.read_text(errors="replace")]
+            if failed:
+                raise SystemExit(f"the trial campaign failed ({len(failed)} of {trials_run[0]} runs), so no trial ran: "
+                                 + (tmp / failed[0]).read_text(errors="replace")[-600:])
             np.save(tmp / "trial_starts.npy", np.asarray(trial_starts))
         result["stack_priorities"] = stack_priorities(tmp / "up.log")
         for k in wanted:
