@@ -66,14 +66,21 @@ def _check_priorities(children: list[int], rig) -> None:
     deadline = time.monotonic() + 20          # a node takes its priority once built
     for name in ("sim_rig", "mocap"):
         pid = by_node[name]
-        want = (os.SCHED_FIFO, wanted[name]) if fifo else (os.SCHED_OTHER, 0)
+        base = wanted[name] if fifo else 0
+        policy = os.SCHED_FIFO if fifo else os.SCHED_OTHER
+        # every thread at the process's priority, the ranked ones (the emulated DAQ's and drives'
+        # clocks +2, the load-cell receive thread +1: docs/can.md, "Scheduling") at most 2 above it
+        ok = lambda g: g[0] == policy and base <= g[1] <= (base + 2 if fifo else 0)   # noqa: E731
         while True:
             got = [(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
                    for t in os.listdir(f"/proc/{pid}/task")]
-            if all(g == want for g in got) or time.monotonic() > deadline:
+            if all(ok(g) for g in got) or time.monotonic() > deadline:
                 break
             time.sleep(0.2)
-        assert all(g == want for g in got), (name, want, got)
+        assert all(ok(g) for g in got), (name, base, got)
+        assert os.sched_getparam(pid).sched_priority == base         # the main thread: the process's own
+        if fifo and name == "sim_rig":
+            assert {base + 1, base + 2} <= {g[1] for g in got}, got   # the receive thread and the clocks
     assert os.sched_getscheduler(by_node["monitor"]) == os.SCHED_OTHER
 
 
@@ -123,6 +130,40 @@ def test_up_runs_stack_and_stops_cleanly(sig, ros_domain, ros_context, executor,
         assert len(logs) == 1 and "[tdcr_motor_driver]:" in logs[0].read_text()
         assert "[tdcr_motor_driver]:" not in (tmp_path / "up.log").read_text()
     finally:
+        if up.poll() is None:
+            up.kill()                # its nodes follow it (SIGTERM on the parent's death, runner.die_with_parent)
+        log.close()
+
+
+def test_nodes_stop_when_tdcr_up_is_killed(ros_domain, tmp_path):
+    """SIGKILL of the supervisor (no chance to stop its children): every node gets SIGTERM from the
+    kernel (runner.die_with_parent) and stops, so no orphan keeps the CAN channel, the Motive ports or,
+    under SCHED_FIFO, a CPU."""
+    rig = _rig_file(tmp_path, f"{ros_domain}_kill")
+    log = open(tmp_path / "up.log", "w")
+    up = subprocess.Popen([sys.executable, "-m", "tdcr", "up", "--no-estimator", "--no-live-view", "--rig", str(rig)],
+                          stdout=log, stderr=subprocess.STDOUT, env=ros_env(ros_domain, TDCR_LOG_DIR=str(tmp_path / "log")))
+    children: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:       # the nodes are up once each has written its log
+            children = _children(up.pid)
+            logs = list((tmp_path / "log").glob("up-*/*.log"))
+            if len(children) >= 3 and any("sim_rig" in p.name and p.stat().st_size > 0 for p in logs):
+                break
+            time.sleep(0.5)
+        assert len(children) >= 3, (children, (tmp_path / "up.log").read_text()[-2000:])
+        time.sleep(3.0)                          # built: each took its priority and its signal handlers
+        up.kill()
+        up.wait(10)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and any(_alive(c) for c in children):
+            time.sleep(0.2)
+        assert not [c for c in children if _alive(c)], "nodes survived their killed supervisor"
+    finally:
+        for c in children:
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
         if up.poll() is None:
             up.kill()
         log.close()

@@ -131,8 +131,27 @@ def _take_priority(label: str) -> None:
     print(f"{label}: {raise_process_priority(priority)}", file=sys.stderr, flush=True)
 
 
+def die_with_parent() -> None:
+    """SIGTERM this process when the one that started it dies, even by SIGKILL (Linux prctl
+    PR_SET_PDEATHSIG): a killed supervisor (`tdcr up`, a test) leaves no orphan node holding a bus, a
+    port or, under SCHED_FIFO, a CPU. The SIGTERM stops the node as Ctrl-C does. Elsewhere: nothing."""
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    parent = os.getppid()
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))   # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:       # the parent died before the request took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _spin(build, *, argv, threads, on_shutdown, until, finish, quiesce, label, restore_signals) -> int:
     args = list(argv) if argv is not None else sys.argv
+    if not restore_signals:          # a node process of its own (an in-process caller keeps its life)
+        die_with_parent()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as err:  # noqa: BLE001 - rcl's own error type; a malformed --ros-args is the operator's
