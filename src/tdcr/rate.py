@@ -69,6 +69,25 @@ def rank_this_thread(offset: int) -> str:
     return "normal priority (its process has none)"
 
 
+def take_launcher_priority() -> str | None:
+    """Take the SCHED_FIFO priority the launcher handed this process in PRIORITY_ENV (NodeSpec.priority,
+    from the rig file's `realtime`; the processes a node starts, the twin's worker and the CAN hub,
+    inherit it and take it too). Returns what `raise_process_priority` says, None when none was handed;
+    a value that is not an integer is a ConfigError."""
+    import os
+
+    from tdcr.errors import ConfigError
+
+    wanted = os.environ.get(PRIORITY_ENV, "")
+    if not wanted:
+        return None
+    try:
+        priority = int(wanted)
+    except ValueError:
+        raise ConfigError(f"{PRIORITY_ENV}={wanted!r}: expected a SCHED_FIFO priority 1-98 (0: normal)") from None
+    return raise_process_priority(priority)
+
+
 def raise_process_priority(priority: int) -> str:
     """Run every thread of this process that is at normal priority under SCHED_FIFO at `priority`,
     as a robot PC runs its sensor drivers and controllers, so the machine's other work (recording,

@@ -9,6 +9,7 @@ load average of 20; docs/can.md "Cross-process CAN").
 
 from __future__ import annotations
 
+import contextlib
 import os
 import selectors
 import socket
@@ -166,10 +167,11 @@ def main(argv: list[str] | None = None) -> int:
     # The hub is the emulated wire: it runs at the priority of the devices' process that started it (the
     # launcher's TDCR_SCHED_FIFO, rig file `realtime.sim_rig`), else every frame waits behind the host's
     # normal-priority work between two SCHED_FIFO processes.
-    from tdcr.rate import PRIORITY_ENV, raise_process_priority
+    from tdcr.errors import ConfigError
+    from tdcr.rate import take_launcher_priority
 
-    if os.environ.get(PRIORITY_ENV, "").isdigit():
-        raise_process_priority(int(os.environ[PRIORITY_ENV]))
+    with contextlib.suppress(ConfigError):    # a bad value is the starting node's error to report
+        take_launcher_priority()
     parent = os.getppid()
 
     def orphan_watch() -> None:          # the process that started us is gone: stop with it

@@ -41,7 +41,6 @@ from tdcr.mocap.protocol import (
     Version,
 )
 from tdcr.physics.sensors import MocapModel
-from tdcr.rate import raise_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +51,6 @@ SYSTEM_LATENCY = 0.005            # s from mid-exposure to transmit (Motive repo
 # of its own and sends every camera frame; the emulator shares the host with the whole stack, where
 # 0.2 s stalls happen at load 6 on 2 cores (24 slots skipped 27 frames in bench/sync_rate.py there).
 MAX_CATCH_UP = 120
-STREAM_PRIORITY = 0               # SCHED_FIFO of the frame stream thread (0: normal; 45 gave no measured gain)
 CLIENT_TIMEOUT = 10.0             # s without any message before a unicast client is dropped
 APP_VERSION = Version(3, 1, 0, 0)  # the Motive release that streams NatNet 4.1
 # Markers of each tip's rigid body around its pivot [m] (emulator only; the node uses the pivot pose).
@@ -297,8 +295,6 @@ class MotiveServer:
         the slot's own exposure time, back to back until it has caught up; only a stall of more than
         MAX_CATCH_UP slots skips slots (and their frame numbers, counted in counts["late"]), as a Motive
         PC that missed camera frames would."""
-        # the camera clock is hardware on the real rig: STREAM_PRIORITY > 0 runs this thread under SCHED_FIFO
-        self.priority = raise_thread_priority(STREAM_PRIORITY)
         period = 1.0 / self.rate
         t0 = time.monotonic()
         k = 0

@@ -15,6 +15,7 @@ happens in `start()`, before the rig streams anything.
 
 from __future__ import annotations
 
+import contextlib
 import inspect
 import multiprocessing as mp
 import threading
@@ -96,12 +97,11 @@ def _serve(conn, factory: Callable[..., Any], kwargs: dict, first: np.ndarray) -
     # The emulated robot's physics runs at the emulated devices' priority (the launcher's TDCR_SCHED_FIFO,
     # rig file `realtime.sim_rig`), taken after its start-up: the rig's twin thread waits for each
     # solve, and behind the host's normal-priority work (a trial process starting) it waited 0.3 s.
-    import os
+    from tdcr.errors import ConfigError
+    from tdcr.rate import take_launcher_priority
 
-    from tdcr.rate import PRIORITY_ENV, raise_process_priority
-
-    if os.environ.get(PRIORITY_ENV, "").isdigit():
-        raise_process_priority(int(os.environ[PRIORITY_ENV]))
+    with contextlib.suppress(ConfigError):    # a bad value is the starting node's error to report
+        take_launcher_priority()
     while True:
         try:
             req = conn.recv()

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from tdcr.errors import EXIT_FAULT, ConfigError, report_error  # noqa: F401 - EXIT_FAULT: the code run() returns on a fault
-from tdcr.rate import PRIORITY_ENV, raise_process_priority
+from tdcr.rate import take_launcher_priority
 
 
 def _program(argv: Sequence[str] | None) -> str:
@@ -118,19 +118,6 @@ def share_interpreter_lock() -> None:
     sys.setswitchinterval(SWITCH_INTERVAL)
 
 
-def _take_priority(label: str) -> None:
-    """The SCHED_FIFO priority the launcher handed this process (NodeSpec.priority, from the rig file's
-    `realtime`), taken now that start-up is over; the log says what it got."""
-    wanted = os.environ.get(PRIORITY_ENV, "")
-    if not wanted:
-        return
-    try:
-        priority = int(wanted)
-    except ValueError:
-        raise ConfigError(f"{PRIORITY_ENV}={wanted!r}: expected a SCHED_FIFO priority 1-98 (0: normal)") from None
-    print(f"{label}: {raise_process_priority(priority)}", file=sys.stderr, flush=True)
-
-
 def die_with_parent() -> None:
     """SIGTERM this process when the one that started it dies, even by SIGKILL (Linux prctl
     PR_SET_PDEATHSIG): a killed supervisor (`tdcr up`, a test) leaves no orphan node holding a bus, a
@@ -184,7 +171,9 @@ def _spin(build, *, argv, threads, on_shutdown, until, finish, quiesce, label, r
     try:
         nodes = build()
         quiet_gc()
-        _take_priority(label)
+        taken = take_launcher_priority()     # now that start-up is over; the log says what it got
+        if taken is not None:
+            print(f"{label}: {taken}", file=sys.stderr, flush=True)
         for n in nodes:
             executor.add_node(n)
         worker = threading.Thread(target=spin, name="executor", daemon=True)
