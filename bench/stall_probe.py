@@ -20,7 +20,7 @@ temporary folder for a closer look. `--campaign demo` (14 s) starts a new campai
 each Python process start stalls the sensor path for tens to hundreds of ms on this host (docs/can.md,
 "Scheduling"), which the default campaign (about 2 min) keeps out of the window.
 
-    python bench/stall_probe.py [--rig sim|sim_multiprocess|PATH] [--seconds 60] [--trial] [--warmup 8]
+    python bench/stall_probe.py [--rig sim-realtime|sim|sim_multiprocess|PATH] [--seconds 60] [--trial] [--warmup 8]
 
 Run it WITHOUT nice: the stack's processes inherit the probe's niceness.
 Targets (issue 13, whole stack up and a trial running): tension p99 <= 3 ms, estimate p99 <= 5 ms.
@@ -103,7 +103,8 @@ def summary(arrivals: list[tuple[float, float]]) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rig", default="sim")
+    ap.add_argument("--rig", default="sim-realtime",
+                    help="rig name or file (default sim-realtime: the sim rig with its sensor path under SCHED_FIFO)")
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--warmup", type=float, default=8.0,
                     help="s after every topic flows (and the campaign started) before measuring")

@@ -13,9 +13,3 @@ mocap:
   multicast_group: 239.255.42.99
   command_port: 1510
   data_port: 1511
-
-# As config/rigs/sim.yaml: the sensor path's SCHED_FIFO priorities.
-realtime:
-  sim_rig: 60
-  mocap: 45
-  estimator: 50

@@ -33,10 +33,11 @@ command_watchdog:
   release_tension: 0.3
   ramp_time: 0.5
 
-# SCHED_FIFO priorities of the sensor path's processes (tdcr.rig.RealtimeSettings, docs/timing.md), taken
-# once each is built and only where the OS allows it (else normal priority, said in its log): the
-# emulated devices first, as hardware keeps its own time; the estimator last. 0 or absent: normal.
+# SCHED_FIFO priorities of the sensor path (tdcr.rig.RealtimeSettings, docs/can.md "Scheduling"): none on
+# the default emulated rig. With them (config/rigs/sim-realtime.yaml) the trial runner, a normal-priority
+# process with a deadline (the command watchdog), starved behind the emulated devices and the estimator
+# on 2 cores in one clean-clone CI run of 7 (`tdcr demo`: watchdog trip, 172 frames unpaired).
 realtime:
-  sim_rig: 60
-  mocap: 45
-  estimator: 50
+  sim_rig: 0
+  mocap: 0
+  estimator: 0

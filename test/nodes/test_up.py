@@ -26,7 +26,8 @@ def _rig_file(tmp_path, tag: str):
     ports = [s.getsockname()[1] for s in socks]
     for s in socks:
         s.close()
-    rig = yaml.safe_load((config_dir() / "rigs" / "sim.yaml").read_text())
+    # the sim rig with the sensor path under SCHED_FIFO (its priorities are checked below)
+    rig = yaml.safe_load((config_dir() / "rigs" / "sim-realtime.yaml").read_text())
     rig["mocap"]["command_port"], rig["mocap"]["data_port"] = ports
     rig["can"]["channel"] = f"test_up_{tag}"
     path = tmp_path / "rig.yaml"
