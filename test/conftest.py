@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 
 import pytest
@@ -15,6 +16,22 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 from tdcr.nodes.runner import share_interpreter_lock  # noqa: E402
 
 share_interpreter_lock()
+
+
+@pytest.fixture(autouse=True)
+def quiet_gc():
+    """Node processes freeze their heap after start-up (`runner.quiet_gc`); this process hosts nodes and
+    emulated devices in its threads, so each test runs with what exists before it frozen too. Without it,
+    a full collection walked the ~220k objects earlier tests left and held the interpreter lock for
+    100-370 ms inside timing tests (measured with gc.callbacks over test/acquisition and test/can; CI
+    run 21: a quick stop took 85 ms and the emulated drives sent no TPDO for 774 ms). After each test
+    the heap is unfrozen, and every 20th test collects it in full between tests."""
+    gc.freeze()
+    yield
+    gc.unfreeze()
+    quiet_gc.tests = getattr(quiet_gc, "tests", 0) + 1
+    if quiet_gc.tests % 20 == 0:
+        gc.collect()
 
 
 @pytest.fixture

@@ -59,15 +59,23 @@ def stack(ros_context, robot):
         return fut.result()
 
     s.call = call
-    spinner = threading.Thread(target=ex.spin, daemon=True)   # spins like the node process would
+    stop = threading.Event()
+
+    def spin():     # spins like the node process would, until the teardown stops it
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
     spinner.start()
     assert wait_until(lambda: driver.group.enabled, 10.0), [h.message for h in driver.group.health()]
     yield s
+    stop.set()                       # first: a spinning executor must not see a node being destroyed
+    spinner.join(timeout=2.0)
+    ex.shutdown(timeout_sec=1.0)
     for n in (driver, loadcell):
         n.close()
         n.destroy_node()
     probe.destroy_node()
-    ex.shutdown(timeout_sec=1.0)
     rig.stop()
 
 
