@@ -76,7 +76,7 @@ def _stages(node) -> dict[str, list[int]]:
 
 def child(which: str, model: str, messages: int, gap: float, kind: str, skip: int) -> dict:
     import rclpy
-    from live_latency import tension_stream
+    from live_latency import relay_topics, tension_stream
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
@@ -90,7 +90,7 @@ def child(which: str, model: str, messages: int, gap: float, kind: str, skip: in
     robot = load_robot()
     node = _node(which, model)
     src = rclpy.create_node("bench_cost_source")
-    pub = src.create_publisher(JointState, robot.topics.tension, SENSOR_QOS)
+    pub = src.create_publisher(JointState, relay_topics("relay")[0] if which == "relay" else robot.topics.tension, SENSOR_QOS)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     for _ in range(20):

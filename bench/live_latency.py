@@ -1,10 +1,13 @@
-"""Live estimation latency: tension stamp -> estimate received, cross-process, next to a bare relay node.
+"""Live estimation latency: tension stamp -> estimate received, cross-process, next to bare relay nodes.
 
-Three processes besides this one: the estimator node (tdcr.nodes.estimator, fused fast path) and a bare
-relay node (this script with --relay: JointState in, PoseArray with the same stamp out, no checks, no
-model): the floor of merely receiving and republishing in Python rclpy. This process publishes
-/tdcr/tendon/tension stamped with the wall clock (the nodes' clock) and receives both outputs raw (the
-stamp is read from the CDR bytes, so the sink adds as little as possible).
+Four processes besides this one: the estimator node (tdcr.nodes.estimator, fused fast path, on the
+events executor) and two bare relay nodes (this script with --relay NAME: JointState in, PoseArray with
+the same stamp out, no checks, no model): the floor of merely receiving and republishing in Python
+rclpy. "relay" runs on the estimator's executor (the events executor): the estimator's overhead is
+measured against it. "relay_default" runs on rclpy's SingleThreadedExecutor, which every node ran on
+before: the executor's own share. Each node has an input topic of its own; this process publishes each
+sample, stamped with the wall clock (the nodes' clock), on all of them in a rotating order, and
+receives the outputs raw (the stamp is read from the CDR bytes, so the sink adds as little as possible).
 
 Phase 1: 120 Hz (the mocap rate) for --seconds (default 300 = 5 min): p50/p99/max latency and drops.
 Phase 2: 1 kHz for --fast-seconds (default 30): per-second median latency and its trend; a growing
@@ -37,20 +40,31 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve()
-RELAY_TOPIC = "/bench/relay/tips"
+# Each node has an input topic of its own; the source publishes a sample on all of them in a rotating
+# order, so no node is always the last reader a sample is delivered to.
+ESTIMATOR_INPUT = "/bench/estimator/tension"
+# The relays: "relay" runs on the estimator's executor (the events executor, the floor the estimator is
+# judged against); "relay_default" on rclpy's SingleThreadedExecutor (every node before it, the before).
+RELAY_EXECUTORS = {"relay": "events", "relay_default": "default"}
 
 
-def relay_node(robot):
+def relay_topics(name: str) -> tuple[str, str]:
+    """(input, output) topics of the relay `name`."""
+    return f"/bench/{name}/tension", f"/bench/{name}/tips"
+
+
+def relay_node(robot, name: str = "relay"):
     """The floor: a bare rclpy node that republishes each tension message as a PoseArray, same stamp
     (also bench/estimator_cost.py's baseline)."""
     import rclpy
     from geometry_msgs.msg import Pose, PoseArray
     from sensor_msgs.msg import JointState
 
-    from tdcr.nodes.common import SENSOR_QOS
+    from tdcr.nodes.common import SENSOR_PUB_QOS, SENSOR_QOS
 
-    node = rclpy.create_node("bench_relay")
-    pub = node.create_publisher(PoseArray, RELAY_TOPIC, SENSOR_QOS)
+    node = rclpy.create_node(f"bench_{name}")
+    topic_in, topic_out = relay_topics(name)
+    pub = node.create_publisher(PoseArray, topic_out, SENSOR_PUB_QOS)    # the estimator's output QoS
 
     def cb(msg: JointState) -> None:
         out = PoseArray()
@@ -62,17 +76,17 @@ def relay_node(robot):
             out.poses.append(p)
         pub.publish(out)
 
-    node.create_subscription(JointState, robot.topics.tension, cb, SENSOR_QOS)
+    node.create_subscription(JointState, topic_in, cb, SENSOR_QOS)
     return node
 
 
-def relay() -> int:
-    """The relay as a process of its own (tdcr.nodes.runner)."""
+def relay(name: str) -> int:
+    """The relay `name` as a process of its own (tdcr.nodes.runner, its executor)."""
     from tdcr.description import load_robot
     from tdcr.nodes.runner import run
 
     robot = load_robot()
-    return run(lambda: [relay_node(robot)], argv=["bench_relay"])
+    return run(lambda: [relay_node(robot, name)], argv=[f"bench_{name}"], executor=RELAY_EXECUTORS[name])
 
 
 def default_model(tmp: Path) -> tuple[Path, str]:
@@ -163,9 +177,10 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def publish_phase(pub, messages: list[bytearray], rate: float, seconds: float, stop: threading.Event) -> list:
+def publish_phase(pubs, messages: list[bytearray], rate: float, seconds: float, stop: threading.Event) -> list:
     """Publish at `rate` on an absolute schedule, stamp = wall time at publish; returns [(stamp ns, t)].
-    `messages` are serialized JointStates, cycled; only their stamp is patched."""
+    `messages` are serialized JointStates, cycled; only their stamp is patched. Each sample goes to every
+    publisher in `pubs`, the first one first on even samples and last on odd ones."""
     sent = []
     period = 1.0 / rate
     t0 = time.monotonic()
@@ -180,7 +195,9 @@ def publish_phase(pub, messages: list[bytearray], rate: float, seconds: float, s
         now = time.time_ns()
         template = messages[k % len(messages)]
         struct.pack_into("<iI", template, 4, now // 1_000_000_000, now % 1_000_000_000)
-        pub.publish(bytes(template))
+        raw = bytes(template)
+        for pub in (pubs if k % 2 == 0 else pubs[::-1]):
+            pub.publish(raw)
         sent.append((now, time.monotonic()))
         k += 1
     return sent
@@ -188,7 +205,7 @@ def publish_phase(pub, messages: list[bytearray], rate: float, seconds: float, s
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--relay", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--relay", choices=tuple(RELAY_EXECUTORS), help=argparse.SUPPRESS)
     ap.add_argument("--seconds", type=float, default=300.0, help="120 Hz phase length (default 300 s)")
     ap.add_argument("--fast-seconds", type=float, default=30.0, help="1 kHz phase length (default 30 s)")
     ap.add_argument("--quick", action="store_true", help="20 s at 120 Hz and 8 s at 1 kHz")
@@ -198,7 +215,7 @@ def main() -> int:
                     help="tension input: a varying trial-like stream (default) or 2 N on every tendon")
     args = ap.parse_args()
     if args.relay:
-        return relay()
+        return relay(args.relay)
     if args.quick:
         args.seconds, args.fast_seconds = 20.0, 8.0
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -217,29 +234,33 @@ def main() -> int:
     robot = load_robot()
     tmp = Path(tempfile.mkdtemp(prefix="live-latency-"))
     model, model_note = (args.model, str(args.model)) if args.model else default_model(tmp)
-    logs = {name: open(tmp / f"{name}.log", "w") for name in ("estimator", "relay")}
-    procs = {
-        "estimator": subprocess.Popen([sys.executable, "-m", "tdcr.nodes.estimator", "--ros-args", "-p",
-                                       f"model:={model}"], stdout=logs["estimator"], stderr=subprocess.STDOUT),
-        "relay": subprocess.Popen([sys.executable, str(HERE), "--relay"], stdout=logs["relay"],
-                                  stderr=subprocess.STDOUT),
-    }
+    who_all = ("estimator", *RELAY_EXECUTORS)
+    logs = {name: open(tmp / f"{name}.log", "w") for name in who_all}
+    procs = {"estimator": subprocess.Popen([sys.executable, "-m", "tdcr.nodes.estimator", "--ros-args", "-p",
+                                            f"model:={model}", "-p", f"input_topic:={ESTIMATOR_INPUT}"],
+                                           stdout=logs["estimator"], stderr=subprocess.STDOUT)}
+    for name in RELAY_EXECUTORS:
+        procs[name] = subprocess.Popen([sys.executable, str(HERE), "--relay", name], stdout=logs[name],
+                                       stderr=subprocess.STDOUT)
     rclpy.init()
     node = rclpy.create_node("bench_source")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    est_sink, relay_sink = Sink(), Sink()
-    node.create_subscription(PoseArray, robot.topics.estimate_tips, est_sink, SENSOR_QOS, raw=True)
-    node.create_subscription(PoseArray, RELAY_TOPIC, relay_sink, SENSOR_QOS, raw=True)
-    pub = node.create_publisher(JointState, robot.topics.tension, SENSOR_QOS)
+    outputs = {"estimator": robot.topics.estimate_tips, **{n: relay_topics(n)[1] for n in RELAY_EXECUTORS}}
+    inputs = {"estimator": ESTIMATOR_INPUT, **{n: relay_topics(n)[0] for n in RELAY_EXECUTORS}}
+    sinks = {who: Sink() for who in who_all}
+    for who in who_all:
+        node.create_subscription(PoseArray, outputs[who], sinks[who], SENSOR_QOS, raw=True)
+    pubs = [node.create_publisher(JointState, inputs[who], SENSOR_QOS) for who in who_all]
     stream = tension_stream(args.input, 6000, robot.n_tendons, robot.limits.tension_max)
     messages = [bytearray(serialize_message(joint_state(0.0, robot.tendon_names, effort=row))) for row in stream]
     result: dict = {"bench": "live_latency", "model": model_note, "input": args.input,
+                    "executors": {"estimator": "events", **RELAY_EXECUTORS},
                     "load_before": round(os.getloadavg()[0], 2)}
     try:
         deadline = time.monotonic() + 90
-        while not (pub.get_subscription_count() >= 2 and node.count_publishers(robot.topics.estimate_tips) >= 1
-                   and node.count_publishers(RELAY_TOPIC) >= 1):
+        while not (all(p.get_subscription_count() >= 1 for p in pubs)
+                   and all(node.count_publishers(t) >= 1 for t in outputs.values())):
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs.values()):
                 raise RuntimeError(f"nodes did not come up; logs in {tmp}")
             executor.spin_once(timeout_sec=0.1)
@@ -257,30 +278,30 @@ def main() -> int:
         for name, rate, seconds in (("hz120", robot.mocap.rate, args.seconds), ("hz1000", 1000.0, args.fast_seconds)):
             print(f"[live_latency] {name}: {rate:.0f} Hz for {seconds:.0f} s ...", flush=True)
             cpu0 = {who: cpu_seconds(p.pid) for who, p in procs.items()}
-            sent = publish_phase(pub, messages, rate, seconds, threading.Event())
+            sent = publish_phase(pubs, messages, rate, seconds, threading.Event())
             time.sleep(2.0)   # grace for the last messages
             cpu = {who: (cpu_seconds(p.pid) - cpu0[who]) / max(len(sent), 1) for who, p in procs.items()}
             phases[name] = (rate, sent, cpu)
         stop.set()
         spinner.join(2.0)
         for name, (rate, sent, cpu) in phases.items():
-            est, rel = stats(sent, est_sink), stats(sent, relay_sink)
-            est["cpu_ms_per_msg"] = round(cpu["estimator"] * 1e3, 4)
-            rel["cpu_ms_per_msg"] = round(cpu["relay"] * 1e3, 4)
-            entry = {"rate_hz": rate, "sent": len(sent), "estimator": est, "relay": rel}
+            entry = {"rate_hz": rate, "sent": len(sent)}
+            for who in who_all:
+                entry[who] = stats(sent, sinks[who])
+                entry[who]["cpu_ms_per_msg"] = round(cpu[who] * 1e3, 4)
+                if name == "hz1000":
+                    entry[who].update(trend(sent, sinks[who]))
+            est, rel = entry["estimator"], entry["relay"]
             if "p50_ms" in est and "p50_ms" in rel:
                 entry["p50_over_relay"] = round(est["p50_ms"] / rel["p50_ms"], 2)
                 entry["p99_over_relay"] = round(est["p99_ms"] / rel["p99_ms"], 2)
                 entry["p50_minus_relay_ms"] = round(est["p50_ms"] - rel["p50_ms"], 3)
             entry["cpu_minus_relay_ms_per_msg"] = round(est["cpu_ms_per_msg"] - rel["cpu_ms_per_msg"], 4)
-            if name == "hz1000":
-                entry["estimator"].update(trend(sent, est_sink))
-                entry["relay"].update(trend(sent, relay_sink))
             result[name] = entry
             print(f"[live_latency] {name}: sent {len(sent)}")
-            for who in ("estimator", "relay"):
+            for who in who_all:
                 s = entry[who]
-                print(f"    {who:9s} received {s.get('received', 0):6d} drops {s.get('drops', 0):5d}  "
+                print(f"    {who:13s} received {s.get('received', 0):6d} drops {s.get('drops', 0):5d}  "
                       f"p50 {s.get('p50_ms', float('nan')):7.2f} ms  p99 {s.get('p99_ms', float('nan')):7.2f} ms  "
                       f"max {s.get('max_ms', float('nan')):8.2f} ms  cpu {s['cpu_ms_per_msg']:.3f} ms/msg"
                       + (f"  quarter medians {s['median_ms_first_quarter']:.1f} -> {s['median_ms_last_quarter']:.1f} ms"

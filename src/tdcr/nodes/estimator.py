@@ -97,8 +97,8 @@ class EstimatorNode(Node):
         window = float(declare(self, "accuracy_window", 5.0))        # s of rolling accuracy
         tolerance = float(declare(self, "match_tolerance", 0.0))     # s; 0 = one load-cell period
         tolerance = tolerance if tolerance > 0 else 1.0 / robot.loadcells.rate
-        # Load shedding (off by default): a message that waited longer than this (s, from its DDS
-        # reception) is skipped and counted as "stale". With batching a backlog left by a host stall is
+        # Load shedding (off by default): a message that waited longer than this (s, from its callback:
+        # the events executor the node runs on cannot pass the DDS reception time) is skipped and counted as "stale". With batching a backlog left by a host stall is
         # worked off in one batch, so nothing needs shedding (measured: 0.5 s shed 3-9 % at 1 kHz through
         # 0.5-1 s stalls of the host while the batches kept up); > 0 bounds the latency of what is published.
         self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.0)) * 1e9)
@@ -172,8 +172,8 @@ class EstimatorNode(Node):
         if kg is not None:
             self.predictor.set_payload(kg)
 
-    def _on_tension(self, msg: JointState, info) -> None:
-        received = info["received_timestamp"]
+    def _on_tension(self, msg: JointState) -> None:
+        received = time.time_ns()    # system clock, as the stamps (no message info: see runner, executors)
         gap, self._last_arrival = received - self._last_arrival, received
         # Sparse input (>= INLINE_GAP apart, e.g. 120-240 Hz), nothing queued, worker idle: estimate this
         # one message right here, saving the thread hand-off (~0.1-1 ms on a busy host). Dense input:
@@ -346,7 +346,7 @@ class EstimatorNode(Node):
 
 def main(argv=None) -> int:
     try:
-        return run(lambda: [EstimatorNode()], argv=argv)
+        return run(lambda: [EstimatorNode()], argv=argv, executor="events")
     except TdcrError as err:
         print(f"estimator: error: {err}", file=sys.stderr)
         return 1

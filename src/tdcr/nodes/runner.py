@@ -8,6 +8,17 @@ shutdown order and error reporting are written once:
 - any other exception is a bug: its traceback is printed and the exit code is 1;
 - `TDCR_DEBUG=1` in the environment (`tdcr up --debug`, `tdcr --debug ...`) prints the traceback of
   expected faults too.
+
+Executors: a node with one callback thread runs rclpy's `SingleThreadedExecutor`, or, with
+`executor="events"`, rclpy's `EventsExecutor` (rclpy.experimental, in Jazzy since 7.1.4): the
+middleware's events call the callbacks from C++, without the wait set that the default executor
+rebuilds from every entity on each turn. Measured on the live path (bench/live_latency.py, docs/can.md
+"Scheduling"): a node's CPU per message 40 % lower, its 1 kHz p99 latency 10 ms instead of 184 ms.
+Limits of the Jazzy build (7.1.6), checked here: its `spin()` never releases the interpreter lock
+(every other thread of the process stops), so the runner turns `spin_once` with a timeout; a
+subscription callback that takes the message info fails inside it ("null argument to internal
+routine"); shutting it down while a thread is inside `spin_once` aborts the process, so the runner
+stops its loop first. Nodes opt in (the estimator does) once their callbacks fit those limits.
 """
 
 from __future__ import annotations
@@ -72,8 +83,11 @@ def quiet_gc() -> None:
     gc.freeze()
 
 
+EXECUTORS = ("default", "events")
+
+
 def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
-        on_shutdown: Callable[[], None] | None = None, until: Callable[[], bool] | None = None,
+        executor: str = "default", on_shutdown: Callable[[], None] | None = None, until: Callable[[], bool] | None = None,
         finish: Callable[[Sequence[Node]], None] | None = None, quiesce: Callable[[], int] | None = None,
         name: str | None = None, reraise: bool = False) -> int:
     """rclpy.init, build the nodes, spin them until SIGINT/SIGTERM or `until()`, and always clean up.
@@ -86,10 +100,15 @@ def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = Non
     while the context is still valid (a node may still publish, e.g. a halt), and closes every node
     (`close()`, then `destroy_node()`). Errors: see the module doc; `name` labels them. `reraise`: an
     in-process caller (`tdcr trial run`, `tdcr record`) gets the exception and reports it itself.
+    `executor`: "default" or "events" (one thread only; see the module doc).
     """
+    if executor not in EXECUTORS:
+        raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
+    if executor == "events" and threads != 1:
+        raise ValueError("the events executor runs the callbacks in one thread: threads must be 1")
     label = name or _program(argv)
     try:
-        return _spin(build, argv=argv, threads=threads, on_shutdown=on_shutdown, until=until, finish=finish,
+        return _spin(build, argv=argv, threads=threads, events=executor == "events", on_shutdown=on_shutdown, until=until, finish=finish,
                      quiesce=quiesce, label=label, restore_signals=reraise)
     except Exception as err:  # noqa: BLE001 - reported in one place, see report_error
         if reraise:
@@ -135,7 +154,7 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def _spin(build, *, argv, threads, on_shutdown, until, finish, quiesce, label, restore_signals) -> int:
+def _spin(build, *, argv, threads, events, on_shutdown, until, finish, quiesce, label, restore_signals) -> int:
     args = list(argv) if argv is not None else sys.argv
     if not restore_signals:          # a node process of its own (an in-process caller keeps its life)
         die_with_parent()
@@ -146,15 +165,25 @@ def _spin(build, *, argv, threads, on_shutdown, until, finish, quiesce, label, r
                           f"{str(err).splitlines()[0] if str(err) else type(err).__name__}") from err
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-    executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
+    if events:
+        from rclpy.experimental import EventsExecutor
+
+        executor = EventsExecutor()
+    else:
+        executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
     nodes: Sequence[Node] = ()
     failure: list[BaseException] = []
 
     shutting_down = threading.Event()
+    stop_spinning = threading.Event()     # the events executor's loop (its spin() keeps the lock)
 
     def spin() -> None:
         try:
-            executor.spin()
+            if events:
+                while not stop_spinning.is_set():
+                    executor.spin_once(timeout_sec=0.1)
+            else:
+                executor.spin()
         except ExternalShutdownException:
             pass
         except BaseException as err:  # noqa: BLE001 - reported by the main thread
@@ -186,8 +215,13 @@ def _spin(build, *, argv, threads, on_shutdown, until, finish, quiesce, label, r
         if quiesce is not None and worker.is_alive():
             _quiet(quiesce)
         shutting_down.set()
-        executor.shutdown(timeout_sec=2.0)
-        worker.join(timeout=2.0)
+        if events:                   # out of spin_once before shutdown(), or the process aborts
+            stop_spinning.set()
+            worker.join(timeout=2.0)
+            executor.shutdown()
+        else:
+            executor.shutdown(timeout_sec=2.0)
+            worker.join(timeout=2.0)
     finally:
         try:
             if on_shutdown is not None:
