@@ -62,7 +62,11 @@ def test_events_executor_node_echoes_keeps_other_threads_running_and_stops_clean
         busy = time.monotonic() - t0
     finally:
         proc.send_signal(2)     # SIGINT, as Ctrl-C
-        out, err = proc.communicate(timeout=20)
+        try:
+            out, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:    # a hung node must not outlive the test
+            proc.kill()
+            out, err = proc.communicate()
         ex.shutdown(timeout_sec=1.0)
     assert proc.returncode == 0, err
     # The 1 ms thread ran all along (rclpy 7.1.6's EventsExecutor.spin() would have held the lock)
