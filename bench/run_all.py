@@ -58,7 +58,7 @@ BENCHES = [
     Bench("sync_rate.py", ("--trials", "8"), ("--trials", "1"), 900, 50),
     Bench("fuzz_inputs.py", (), ("--scale", "0.1"), 600, 25),
     Bench("live_inference.py", (), ("--samples", "500"), 600, 20),
-    Bench("live_latency.py", (), ("--quick",), 900, 90),
+    Bench("live_latency.py", (), ("--quick",), 900, 45),
     Bench("learn_inference.py", (), (), 300, 20),
     Bench("learn_train_speed.py", ("--single",), ("--quick",), 3600, 25),
     Bench("live_physics_inference.py", (), None, 600, 0),

@@ -158,11 +158,16 @@ TABLES: dict[str, tuple[str, list[Row]]] = {
         Row("inference", "GAANet fused {live_inference.us_per_sample.gaanet_fused:.0f} us per sample (max error vs the "
             "module {live_inference.fused_max_abs_error_m:.1e} m)", "`python bench/live_inference.py`"),
         Row("120 Hz", "estimate p50 / p99 {live_latency.hz120.estimator.p50_ms:.2f} / "
-            "{live_latency.hz120.estimator.p99_ms:.2f} ms; relay {live_latency.hz120.relay.p50_ms:.2f} / "
-            "{live_latency.hz120.relay.p99_ms:.2f} ms", "`python bench/live_latency.py`"),
+            "{live_latency.hz120.estimator.p99_ms:.2f} ms; relay (events executor, as the estimator) "
+            "{live_latency.hz120.relay.p50_ms:.2f} / {live_latency.hz120.relay.p99_ms:.2f} ms; relay on rclpy's "
+            "SingleThreadedExecutor {live_latency.hz120.relay_default.p50_ms:.2f} / "
+            "{live_latency.hz120.relay_default.p99_ms:.2f} ms", "`python bench/live_latency.py`"),
         Row("1 kHz", "estimator {live_latency.hz1000.estimator.received} of {live_latency.hz1000.sent} "
-            "(drops {live_latency.hz1000.estimator.drops}, backlog growing {live_latency.hz1000.estimator.backlog_growing});"
-            " relay {live_latency.hz1000.relay.received}", "`python bench/live_latency.py`"),
+            "(drops {live_latency.hz1000.estimator.drops}, backlog growing {live_latency.hz1000.estimator.backlog_growing},"
+            " p50 / p99 {live_latency.hz1000.estimator.p50_ms:.2f} / {live_latency.hz1000.estimator.p99_ms:.2f} ms);"
+            " relay {live_latency.hz1000.relay.p50_ms:.2f} / {live_latency.hz1000.relay.p99_ms:.2f} ms; relay on the "
+            "SingleThreadedExecutor {live_latency.hz1000.relay_default.p50_ms:.2f} / "
+            "{live_latency.hz1000.relay_default.p99_ms:.2f} ms", "`python bench/live_latency.py`"),
     ]),
     "models": ("docs/models.md", [
         Row("quick protocol", "random split: MLP {learn_paper.random.mlp.mean_pct:.2f} %, GAANet "
