@@ -12,8 +12,9 @@ shutdown order and error reporting are written once:
 Executors: a node with one callback thread runs rclpy's `SingleThreadedExecutor`, or, with
 `executor="events"`, rclpy's `EventsExecutor` (rclpy.experimental, in Jazzy since 7.1.4): the
 middleware's events call the callbacks from C++, without the wait set that the default executor
-rebuilds from every entity on each turn. Measured on the live path (bench/live_latency.py, docs/can.md
-"Scheduling"): a node's CPU per message 40 % lower, its 1 kHz p99 latency 10 ms instead of 184 ms.
+rebuilds from every entity on each turn. Measured on the live path (bench/live_latency.py, the paper
+GAANet, back to back; docs/estimation.md, "The executor and the cold path"): the estimator's CPU per
+message 41 % lower at 120 Hz, its 1 kHz p99 latency 10 ms instead of 184 ms.
 Limits of the Jazzy build (7.1.6), checked here: its `spin()` never releases the interpreter lock
 (every other thread of the process stops), so the runner turns `spin_once` with a timeout; a
 subscription callback that takes the message info fails inside it ("null argument to internal
