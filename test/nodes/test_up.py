@@ -104,9 +104,10 @@ def test_up_runs_stack_and_stops_cleanly(sig, ros_domain, ros_context, executor,
         # the mocap node (tips from the emulated Motive).
         got: dict[str, list[float]] = {"tension": [], "state": [], "tips": []}
 
-        def keep(key):
-            def cb(msg):
-                got[key].append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - time.time())
+        def keep(key):     # stamp - the middleware's reception time (this process's own backlog aside)
+            def cb(msg, info):
+                got[key].append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+                                - info["received_timestamp"] * 1e-9)
             return cb
 
         node.create_subscription(JointState, "/tdcr/tendon/tension", keep("tension"), SENSOR_QOS)
@@ -116,7 +117,7 @@ def test_up_runs_stack_and_stops_cleanly(sig, ros_domain, ros_context, executor,
                            and all(len(v) >= 50 for v in got.values()))
         assert spin_until(executor, flowing, 90), ({k: len(v) for k, v in got.items()}, sorted(names),
                                                    (tmp_path / "up.log").read_text()[-3000:])
-        # sample-time stamps: in the past of their arrival, by far less than a second
+        # sample-time stamps: in the past of their arrival (DDS reception), by far less than a second
         for key, ages in got.items():
             assert all(-1.0 < a < 0.001 for a in ages[-50:]), (key, ages[-50:])
         children = _children(up.pid)

@@ -248,11 +248,15 @@ class MotiveServer:
         mid = MessageId(message_id)
         payload = memoryview(data)[4:]
         self.requests[mid.name] += 1
+        if mid == MessageId.CONNECT:
+            # SERVERINFO first, then the client joins the stream: a frame sent in between would reach it
+            # before the layout it needs (clean-clone CI run 24: one frame rejected as "unversioned")
+            sock.sendto(encode.server_info(self.server_info()), addr)
         if not self.multicast and mid not in (MessageId.DISCONNECT,):
             with self._lock:
                 self.clients[addr] = time.monotonic()
         if mid == MessageId.CONNECT:
-            sock.sendto(encode.server_info(self.server_info()), addr)
+            pass
         elif mid == MessageId.REQUEST_MODELDEF:
             sock.sendto(self.model_definitions(), addr)
         elif mid == MessageId.ECHOREQUEST:
