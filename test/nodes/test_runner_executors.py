@@ -53,12 +53,21 @@ def test_events_executor_node_echoes_keeps_other_threads_running_and_stops_clean
     try:
         assert spin_until(ex, lambda: pub.get_subscription_count() >= 1
                           and node.count_publishers("/probe/out") >= 1, 30.0), "the echo node did not come up"
+        # Matched on this side is not yet matched on the echo's (CI run 26 lost the first message):
+        # ping until one round trip has come back, then count from a clean slate.
+        deadline = time.monotonic() + 30.0
+        while "ping!" not in got and time.monotonic() < deadline:
+            pub.publish(String(data="ping"))
+            spin_until(ex, lambda: "ping!" in got, 0.2)
+        assert "ping!" in got, "no round trip through the echo node"
+        got.clear()
         t0 = time.monotonic()
         for k in range(50):
             pub.publish(String(data=str(k)))
             ex.spin_once(timeout_sec=0.01)
-        assert spin_until(ex, lambda: len(got) >= 50, 10.0), got
-        assert got == [f"{k}!" for k in range(50)]
+        counted = lambda: [g for g in got if g != "ping!"]    # noqa: E731 - a late ping's echo aside
+        assert spin_until(ex, lambda: len(counted()) >= 50, 10.0), got
+        assert counted() == [f"{k}!" for k in range(50)]
         busy = time.monotonic() - t0
     finally:
         proc.send_signal(2)     # SIGINT, as Ctrl-C
