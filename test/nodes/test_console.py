@@ -16,10 +16,26 @@ NO_CAN = not Path("/sys/class/net/can0").exists()
 needs_no_can0 = pytest.mark.skipif(not NO_CAN, reason="this machine has a can0: the test needs one without")
 
 
+def _real_rig_without_motive_network(tmp_path: Path) -> Path:
+    """config/rigs/real.yaml with Motive on loopback: only the CAN nodes can fail on this machine. With the
+    lab's addresses the mocap node fails too, and when it fails first `tdcr up` stops the stack before
+    the CAN nodes report (clean-clone CI run 30, two suites on the machine at once)."""
+    import yaml
+
+    from tdcr.paths import config_dir
+
+    rig = yaml.safe_load((config_dir() / "rigs" / "real.yaml").read_text())
+    rig["mocap"].update(server_address="127.0.0.1", local_address="127.0.0.1")
+    path = tmp_path / "real-loopback-motive.yaml"
+    path.write_text(yaml.safe_dump(rig))
+    return path
+
+
 @needs_no_can0
 def test_up_real_rig_without_can_says_which_node_failed_in_one_line(ros_domain, tmp_path):
     logs = tmp_path / "log"
-    r = subprocess.run([sys.executable, "-m", "tdcr", "up", "--rig", "real", "--no-estimator", "--log-dir", str(logs)],
+    rig = _real_rig_without_motive_network(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "tdcr", "up", "--rig", str(rig), "--no-estimator", "--log-dir", str(logs)],
                        capture_output=True, text=True, timeout=90, env=ros_env(ros_domain))
     out = r.stdout + r.stderr
     assert r.returncode != 0, out
@@ -76,7 +92,8 @@ def test_runner_reports_a_fault_in_one_line_and_a_bug_with_its_traceback(ros_dom
 @needs_no_can0
 def test_up_verbose_shows_node_output_on_the_console_and_keeps_the_log(ros_domain, tmp_path):
     logs = tmp_path / "log"
-    r = subprocess.run([sys.executable, "-m", "tdcr", "up", "--rig", "real", "--no-estimator", "--verbose",
+    rig = _real_rig_without_motive_network(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "tdcr", "up", "--rig", str(rig), "--no-estimator", "--verbose",
                         "--log-dir", str(logs)], capture_output=True, text=True, timeout=90, env=ros_env(ros_domain))
     assert r.returncode != 0
     assert any(ln.startswith("[loadcell] loadcell: error: cannot open CAN bus") for ln in r.stdout.splitlines()), r.stdout
