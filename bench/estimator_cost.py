@@ -90,7 +90,8 @@ def child(which: str, model: str, messages: int, gap: float, kind: str, skip: in
     robot = load_robot()
     node = _node(which, model)
     src = rclpy.create_node("bench_cost_source")
-    pub = src.create_publisher(JointState, relay_topics("relay")[0] if which == "relay" else robot.topics.tension, SENSOR_QOS)
+    topic = relay_topics("relay")[0] if which == "relay" else robot.topics.tension
+    pub = src.create_publisher(JointState, topic, SENSOR_QOS)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     for _ in range(20):

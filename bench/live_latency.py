@@ -6,7 +6,8 @@ the same stamp out, no checks, no model): the floor of merely receiving and repu
 rclpy. "relay" runs on the estimator's executor (the events executor): the estimator's overhead is
 measured against it. "relay_default" runs on rclpy's SingleThreadedExecutor, which every node ran on
 before: the executor's own share. Each node has an input topic of its own; this process publishes each
-sample, stamped with the wall clock (the nodes' clock), on all of them in a rotating order, and
+sample, stamped with the wall clock (the nodes' clock), on all of them, in order on even samples and in
+reverse order on odd ones, and
 receives the outputs raw (the stamp is read from the CDR bytes, so the sink adds as little as possible).
 
 Phase 1: 120 Hz (the mocap rate) for --seconds (default 300 = 5 min): p50/p99/max latency and drops.
@@ -40,8 +41,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve()
-# Each node has an input topic of its own; the source publishes a sample on all of them in a rotating
-# order, so no node is always the last reader a sample is delivered to.
+# Each node has an input topic of its own; the source publishes a sample on all of them, forward and
+# reversed by turns: the estimator is first or last, the relay it is judged against always second, the
+# same place on average.
 ESTIMATOR_INPUT = "/bench/estimator/tension"
 # The relays: "relay" runs on the estimator's executor (the events executor, the floor the estimator is
 # judged against); "relay_default" on rclpy's SingleThreadedExecutor (every node before it, the before).

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import itertools
 import os
 
 import pytest
@@ -29,9 +30,11 @@ def quiet_gc():
     gc.freeze()
     yield
     gc.unfreeze()
-    quiet_gc.tests = getattr(quiet_gc, "tests", 0) + 1
-    if quiet_gc.tests % 20 == 0:
+    if next(_TESTS_RUN) % 20 == 0:
         gc.collect()
+
+
+_TESTS_RUN = itertools.count(1)
 
 
 @pytest.fixture

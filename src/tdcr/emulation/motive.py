@@ -249,14 +249,7 @@ class MotiveServer:
         payload = memoryview(data)[4:]
         self.requests[mid.name] += 1
         if mid == MessageId.CONNECT:
-            # SERVERINFO first, then the client joins the stream: a frame sent in between would reach it
-            # before the layout it needs (clean-clone CI run 24: one frame rejected as "unversioned")
             sock.sendto(encode.server_info(self.server_info()), addr)
-        if not self.multicast and mid not in (MessageId.DISCONNECT,):
-            with self._lock:
-                self.clients[addr] = time.monotonic()
-        if mid == MessageId.CONNECT:
-            pass
         elif mid == MessageId.REQUEST_MODELDEF:
             sock.sendto(self.model_definitions(), addr)
         elif mid == MessageId.ECHOREQUEST:
@@ -274,6 +267,12 @@ class MotiveServer:
                 self.clients.pop(addr, None)
         elif mid != MessageId.KEEPALIVE:
             self.counts["bad_requests"] += 1
+        # A unicast client joins the stream (or stays in it) once its request is answered: a frame sent
+        # before SERVERINFO would reach it ahead of the layout it needs (clean-clone CI run 24: one frame
+        # rejected as "unversioned").
+        if not self.multicast and mid != MessageId.DISCONNECT:
+            with self._lock:
+                self.clients[addr] = time.monotonic()
 
     def _answer(self, text: str) -> bytes:
         name = text.split(",", 1)[0]

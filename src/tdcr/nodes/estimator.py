@@ -98,8 +98,8 @@ class EstimatorNode(Node):
         tolerance = float(declare(self, "match_tolerance", 0.0))     # s; 0 = one load-cell period
         tolerance = tolerance if tolerance > 0 else 1.0 / robot.loadcells.rate
         # Load shedding (off by default): a message that waited longer than this (s, from its callback:
-        # the events executor the node runs on cannot pass the DDS reception time) is skipped and counted as "stale". With batching a backlog left by a host stall is
-        # worked off in one batch, so nothing needs shedding (measured: 0.5 s shed 3-9 % at 1 kHz through
+        # the events executor the node runs on cannot pass the DDS reception time) is skipped and counted
+        # as "stale". With batching a backlog left by a host stall is worked off in one batch, so nothing needs shedding (measured: 0.5 s shed 3-9 % at 1 kHz through
         # 0.5-1 s stalls of the host while the batches kept up); > 0 bounds the latency of what is published.
         self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.0)) * 1e9)
         # The subscription callback only queues; a worker thread takes ALL waiting messages, runs ONE

@@ -88,8 +88,8 @@ EXECUTORS = ("default", "events")
 
 
 def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
-        executor: str = "default", on_shutdown: Callable[[], None] | None = None, until: Callable[[], bool] | None = None,
-        finish: Callable[[Sequence[Node]], None] | None = None, quiesce: Callable[[], int] | None = None,
+        executor: str = "default", on_shutdown: Callable[[], None] | None = None,
+        until: Callable[[], bool] | None = None, finish: Callable[[Sequence[Node]], None] | None = None, quiesce: Callable[[], int] | None = None,
         name: str | None = None, reraise: bool = False) -> int:
     """rclpy.init, build the nodes, spin them until SIGINT/SIGTERM or `until()`, and always clean up.
 
@@ -109,8 +109,8 @@ def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = Non
         raise ValueError("the events executor runs the callbacks in one thread: threads must be 1")
     label = name or _program(argv)
     try:
-        return _spin(build, argv=argv, threads=threads, events=executor == "events", on_shutdown=on_shutdown, until=until, finish=finish,
-                     quiesce=quiesce, label=label, restore_signals=reraise)
+        return _spin(build, argv=argv, threads=threads, events=executor == "events", on_shutdown=on_shutdown,
+                     until=until, finish=finish, quiesce=quiesce, label=label, restore_signals=reraise)
     except Exception as err:  # noqa: BLE001 - reported in one place, see report_error
         if reraise:
             raise
