@@ -18,23 +18,39 @@ def reference(module, norm, t):
     return norm.denormalise_output(y.double().numpy())
 
 
-@pytest.mark.parametrize("cfg", [
-    {},                                             # the paper's GAANet: 6 -> 3 -> 2 latent, attention
-    {"attention": False},                           # ablation of Tables II/III
-    {"residual": False},
-    {"channels": (16, 32, 8)},                      # latent length 1
-    {"channels": (8, 16), "kernel_size": 3, "pool": 3},
-    {"channels": (8, 16), "n_tendons": 9},          # latent length 3: the general softmax
+@pytest.mark.parametrize("cfg, kernel", [
+    ({}, "numba"),                                  # the paper's GAANet: 6 -> 3 -> 2 latent, attention
+    ({"attention": False}, "numpy"),                # ablation of Tables II/III
+    ({"residual": False}, "numba"),
+    ({"channels": (16, 32, 8)}, "numpy"),           # latent length 1
+    ({"channels": (8, 16), "kernel_size": 3, "pool": 3}, "numba"),
+    ({"channels": (8, 16), "n_tendons": 9}, "numba"),   # latent length 3: the general softmax
 ])
-def test_fused_gaanet_matches_the_module(cfg):
+def test_fused_gaanet_matches_the_module(cfg, kernel):
+    """Both forward paths (one compiled call for two encoder blocks with attention, numpy otherwise)
+    reproduce the torch module."""
     module, config = make_module("gaanet", seed=3, **cfg)
     norm = normaliser(config.n_tendons, seed=1)
     t = np.random.default_rng(2).uniform(-0.05, 4.95, (300, config.n_tendons))
     fused = fuse(module, norm)
+    assert fused.kernel == kernel
     got = fused.predict(t)
     ref = reference(module, norm, t)
     assert got.shape == (300, 2, 3)
     assert np.max(np.abs(got - ref)) < 1e-5          # m; measured ~3e-8
+
+
+def test_compiled_and_numpy_forward_agree_far_outside_the_training_range():
+    """The compiled call and the numpy operations are the same arithmetic: they agree to float32
+    rounding on tensions far outside the limits, where a slip in one of them would show."""
+    module, config = make_module("gaanet", seed=5)
+    fused = fuse(module, normaliser(config.n_tendons, seed=2))
+    t = np.random.default_rng(3).uniform(-100, 100, (200, config.n_tendons))
+    compiled = fused.predict(t)
+    fused._kernel_args = None                      # the numpy path on the same folded arrays
+    numpy_path = fused.predict(t)
+    scale = np.max(np.abs(numpy_path))
+    assert np.max(np.abs(compiled - numpy_path)) <= 1e-5 * scale, (np.max(np.abs(compiled - numpy_path)), scale)
 
 
 def test_fused_mlp_matches_the_module():
@@ -134,7 +150,7 @@ def test_load_refuses_a_fold_that_differs_from_the_module(tmp_path, robot, monke
 
     def broken(module, norm):
         f = real(module, norm)
-        f.b_head = f.b_head + np.float32(2e-6)            # 2 um on every output: above the 1e-6 m bar
+        f.b_head += np.float32(2e-6)       # in place (both forward paths read it): 2 um on every output, above 1e-6 m
         return f
 
     monkeypatch.setattr(fast, "fuse", broken)

@@ -99,7 +99,7 @@ def test_estimator_process(ros_context, executor, node_process, robot, tmp_path)
     assert s.level in (bytes([1]), bytes([2]))
     assert values["rejected_non_finite"] == "1" and values["rejected_names"] == "1"
     assert values["rejected_out_of_range"] == "1" and values["rejected_shape"] == "1"
-    assert values["backend"] == "fused-numpy"
+    assert values["backend"] == "fused-numba"      # the paper structure: one compiled call
     assert len(est) == n_before
     # still estimating after the bad ones
     pub_t.publish(joint_state(start + 11, names, effort=list(t[0])))

@@ -44,7 +44,7 @@ def test_residual_model_adds_the_physics_offline_and_live(tmp_path):
     model = load_model(path, robot=robot)
     np.testing.assert_allclose(model.predict(t), physics + net, atol=1e-6)
     live, _ = load_predictor(path, robot=robot, history_period=1 / 120)
-    assert live.backend == "physics+fused-numpy"
+    assert live.backend == "physics+fused-numba"
     np.testing.assert_allclose(np.stack([live(row, k / 120) for k, row in enumerate(t)]), physics + net, atol=1e-6)
 
 

@@ -12,7 +12,8 @@ In eval mode the network is linear between its few non-linearities, so we fold:
   * the transposed convs (stride = kernel, position-wise) into per-position matrices whose outputs
     stay position-permuted; the permutation is undone in the head's columns.
 Dropout is the identity in eval mode. What remains per sample: 7 small matmuls, the ReLUs, the pools
-and one L x L softmax. `equivalence_error` checks the fold against the module.
+and one L x L softmax, run as one numba call (`_forward`) for the paper's structure and as numpy
+operations otherwise. `equivalence_error` checks the fold against the module.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from tdcr.errors import ModelError
 
@@ -126,6 +128,71 @@ def _encoder(module, in_mean: np.ndarray, in_std: np.ndarray, *, ones_feature: b
     return blocks
 
 
+# --- One compiled call for the paper's structure ---------------------------------------------------
+# FusedGAANet._numpy_call makes ~30 numpy calls a sample. Back to back that is 45 us, but live at 120 Hz
+# each sample follows an 8 ms sleep, after which this VM runs cold: 450-520 us (measured, paper model).
+# `_forward` is the same arithmetic in one numba call, BLAS for the products: 13-19 us back to back,
+# 240-290 us after the sleep, interleaved in one process (docs/estimation.md, "The executor and the
+# cold path"). Loops instead of BLAS were no faster cold and slower warm (measured). FusedGAANet uses
+# it for the paper's structure (two encoder blocks, attention, two decoder blocks), the numpy path for
+# any other. Its softmax is the max-subtracted one, which cannot overflow, for every latent length.
+
+@njit(cache=True, nogil=True)
+def _forward(t1, w0, b0, pool0, x1, g1, w1, b1, pool1, h1, w_att, c, n_latent, b_mat, n_dec, w_dec,
+             b_dec, w_head, b_head):
+    # encoder block 0: one dense product on [t, 1], max over the pooling window's slots, shift, ReLU
+    y0 = w0 @ t1
+    n0 = b0.shape[0]
+    h0 = x1                       # block 1's gathered input reads block 0's map + a trailing 0
+    z0 = np.empty(n0 + 1, np.float32)
+    for q in range(n0):
+        v = y0[q]
+        for j in range(1, pool0):
+            v = max(v, y0[j * n0 + q])
+        z0[q] = max(v + b0[q], 0.0)
+    z0[n0] = 0.0
+    for r in range(g1.shape[0]):
+        for q in range(g1.shape[1]):
+            h0[r, q] = z0[g1[r, q]]
+    # encoder block 1: the gathered conv as one product, then pool, shift, ReLU; tokens (L, C + 1)
+    y1 = (h0 @ w1).reshape(-1)
+    n1 = b1.shape[0]
+    for q in range(n1):
+        v = y1[q]
+        for j in range(1, pool1):
+            v = max(v, y1[j * n1 + q])
+        h1[q] = max(v + b1[q], 0.0)
+    tokens = h1.reshape(n_latent, c + 1)
+    # attention folded with decoder block 1: scores and values from one product, softmax over keys
+    g = w_att @ np.ascontiguousarray(tokens.T)                 # (C + 1 + 2 n_dec, L)
+    st = np.ascontiguousarray(g[:c + 1].T) @ np.ascontiguousarray(tokens.T)   # st[j, i]: query i, key j
+    a = b_mat[:n_latent]                                       # A^T, written in place
+    for i in range(n_latent):
+        top = st[0, i]
+        for j in range(1, n_latent):
+            top = max(top, st[j, i])
+        total = 0.0
+        for j in range(n_latent):
+            e = np.exp(st[j, i] - top)
+            a[j, i] = e
+            total += e
+        for j in range(n_latent):
+            a[j, i] = a[j, i] / total
+    y = np.ascontiguousarray(g[c + 1:]).reshape(n_dec, 2 * n_latent) @ b_mat
+    for r in range(y.shape[0]):
+        for q in range(y.shape[1]):
+            y[r, q] = max(y[r, q], 0.0)
+    # decoder block 2 (positions permuted), then the head with the permutation undone
+    z = (w_dec @ y.reshape(w_dec.shape[1], -1)).reshape(-1)
+    for q in range(z.shape[0]):
+        z[q] = max(z[q] + b_dec[q], 0.0)
+    out = w_head @ z
+    res = np.empty(out.shape[0])
+    for q in range(out.shape[0]):
+        res[q] = out[q] + b_head[q]
+    return res
+
+
 class FusedGAANet:
     """Eval-mode GAANet as folded numpy arrays: `__call__((m,) N) -> (2, 3) m`.
 
@@ -202,6 +269,19 @@ class FusedGAANet:
         self.w_head = np.ascontiguousarray(wh[:, perm] * out_std[:, None], DTYPE)
         self.b_head = (bh * out_std + out_mean).astype(DTYPE)
         self.n_outputs = wh.shape[0]
+        self._kernel_args = self._kernel_arguments()
+        self.kernel = "numba" if self._kernel_args is not None else "numpy"
+
+    def _kernel_arguments(self) -> tuple | None:
+        """`_forward`'s arrays for the paper's structure (two encoder blocks, attention, one decoder
+        block after it); None for any other structure (the numpy path runs it)."""
+        if not (self.attention and len(self.enc) == 2 and self.enc[0].gather is None and len(self.dec) == 1):
+            return None
+        e0, e1 = self.enc
+        w_dec, b_dec = self.dec[0]
+        return (e0.w, e0.b, e0.pool, np.zeros(e1.gather.shape, DTYPE), e1.gather, e1.w, e1.b, e1.pool,
+                e1.out[:-1], self.w_att, self.c_latent, self.l_latent, self._b, self.n_dec, w_dec, b_dec,
+                self.w_head, self.b_head)
 
     @staticmethod
     def _block(e: _Enc, x: np.ndarray) -> np.ndarray:
@@ -219,6 +299,12 @@ class FusedGAANet:
     def __call__(self, tensions: np.ndarray) -> np.ndarray:
         """(m,) tensions [N] -> (2, 3) tip positions [m], float64."""
         self._t1[:-1] = tensions
+        if self._kernel_args is not None:
+            return _forward(self._t1, *self._kernel_args).reshape(-1, 3)
+        return self._numpy_call()
+
+    def _numpy_call(self) -> np.ndarray:
+        """The forward pass as numpy operations on the [t, 1] buffer (any structure the fold covers)."""
         h = self._t1
         for e in self.enc:
             h = self._block(e, h)
@@ -262,6 +348,7 @@ class FusedMLP:
     """The MLP baseline (eq. 2) with the standardisations folded into its first and last layers."""
 
     kind = "mlp"
+    kernel = "numpy"
 
     def __init__(self, module, normaliser) -> None:
         from torch import nn

@@ -45,13 +45,13 @@ class FusedPredictor:
 
     def __init__(self, model, *, tension_range: tuple[float, float] = (0.0, 5.0)) -> None:
         self.kind = model.kind
-        self.backend = "fused-numpy"
         self.tendon_names = list(model.tendon_names)
         self._net = checked_fuse(model.module, model.normaliser, low=tension_range[0], high=tension_range[1])
+        self.backend = f"fused-{self._net.kernel}"     # "fused-numba": the paper's structure in one call
         self.equivalence_error_m: float = self._net.equivalence_error_m
         self._physics = getattr(model, "physics", None)    # residual kinds: tips = physics + network
         if self._physics is not None:
-            self.backend = "physics+fused-numpy"
+            self.backend = f"physics+{self.backend}"
             self._physics.warm_up()        # kernels loaded now, not on the first live sample
 
     def __call__(self, tensions: np.ndarray, stamp: float) -> np.ndarray:
