@@ -7,6 +7,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
@@ -84,12 +85,14 @@ def test_estimator_process(ros_context, executor, node_process, robot, tmp_path)
            joint_state(start + 10.03, names, position=[1.0] * 6)]
     for m in bad:
         pub_t.publish(m)
+    # bytes that are no JointState (the node takes its input raw): a valid message cut short
+    pub_t.publish(serialize_message(joint_state(start + 10.04, names, effort=[1.0] * 6))[:40])
     pub_m.publish(PoseArray())   # a malformed mocap message is ignored too
 
     def rejected_reported():
         for arr in diags:
             for s in arr.status:
-                if s.name == "estimator" and dict((kv.key, kv.value) for kv in s.values).get("rejected") == "4":
+                if s.name == "estimator" and dict((kv.key, kv.value) for kv in s.values).get("rejected") == "5":
                     return s
         return None
 
@@ -99,6 +102,8 @@ def test_estimator_process(ros_context, executor, node_process, robot, tmp_path)
     assert s.level in (bytes([1]), bytes([2]))
     assert values["rejected_non_finite"] == "1" and values["rejected_names"] == "1"
     assert values["rejected_out_of_range"] == "1" and values["rejected_shape"] == "1"
+    assert values["rejected_malformed"] == "1"
+    assert "tension rejected: undecodable sensor_msgs/JointState (40 bytes)" in proc.output()
     assert values["backend"] == "fused-numba"      # the paper structure: one compiled call
     assert len(est) == n_before
     # still estimating after the bad ones

@@ -133,6 +133,11 @@ class Estimator:
         self.rejected[why.code] += count - 1
         return self._reject(why, now)
 
+    def malformed(self, reason: str, *, now: float) -> Rejection:
+        """A message whose bytes did not decode as a tension message at all."""
+        self.received += 1
+        return self._reject(Rejection("malformed", reason), now)
+
     def skip(self, waited: float, *, now: float) -> Rejection:
         """A message dropped unprocessed because it waited `waited` s in the input queue (load shedding)."""
         self.received += 1

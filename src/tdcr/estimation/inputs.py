@@ -15,7 +15,7 @@ from tdcr.tendons import TendonNamesError, TendonOrder
 class Rejection:
     """Why one tension message produced no estimate. `code` is stable (counted in diagnostics)."""
 
-    code: str        # "shape" | "names" | "non_finite" | "out_of_range" | "inference" | "stale"
+    code: str        # "shape" | "names" | "non_finite" | "out_of_range" | "inference" | "stale" | "malformed"
     reason: str      # for the operator: what was wrong and with which tendon
 
     def __str__(self) -> str:

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -45,6 +47,72 @@ def to_time(stamp: float) -> Time:
 
 def from_time(t: Time) -> float:
     return t.sec + t.nanosec * 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class TensionSample:
+    """What the estimator reads of a sensor_msgs/JointState: its stamp, tendon names and efforts."""
+
+    sec: int
+    nanosec: int
+    name: list[str]
+    effort: tuple[float, ...]
+
+
+_CDR_BYTE_ORDER = {0x00: ">", 0x01: "<"}   # encapsulation kind CDR_BE / CDR_LE (RTPS 2.3, 10.5)
+
+
+def decode_joint_state(raw: bytes) -> TensionSample:
+    """Decode the CDR bytes of a sensor_msgs/JointState taken raw (`create_subscription(..., raw=True)`):
+    header (stamp, frame_id), name, position, velocity, effort, with CDR alignment (8 for doubles,
+    counted after the 4-byte encapsulation header). Bytes after the message are ignored, as a DDS
+    reader does: rmw_fastrtps can hand over a few (rclpy's own serialize_message output has 8).
+    Raises ValueError naming the problem for anything else: truncated, a length past the end, a name
+    that is not UTF-8, an encapsulation other than plain CDR.
+
+    Why not rclpy's message: building its Python object took ~270 us a message when each follows an
+    8 ms sleep, as live at 120 Hz on this VM, this decode ~80-100 us (measured; docs/estimation.md,
+    "The executor and the cold path"). rosbags' decoder refuses the trailing bytes (a size check).
+    """
+    b = memoryview(raw)
+    try:
+        if len(b) < 4 or b[0] != 0 or b[1] not in _CDR_BYTE_ORDER:
+            raise ValueError(f"not a plain CDR encapsulation (header {bytes(b[:4]).hex()})")
+        order = _CDR_BYTE_ORDER[b[1]]
+        u32 = struct.Struct(order + "I")
+        sec, nanosec = struct.unpack_from(order + "iI", b, 4)
+        off = 12
+        (n,) = u32.unpack_from(b, off)
+        off += 4 + n                                    # frame_id: length (with its NUL), bytes
+        off = (off + 3) & ~3
+        (count,) = u32.unpack_from(b, off)
+        off += 4
+        if count > len(b):
+            raise ValueError(f"{count} names in {len(b)} bytes")
+        names = []
+        for _ in range(count):
+            off = (off + 3) & ~3
+            (n,) = u32.unpack_from(b, off)
+            if n < 1 or off + 4 + n > len(b):
+                raise ValueError(f"a name of {n} bytes at offset {off} of {len(b)}")
+            names.append(str(b[off + 4:off + 3 + n], "utf-8"))
+            off += 4 + n
+        effort: tuple[float, ...] = ()
+        for _ in range(3):                              # position, velocity, effort
+            off = (off + 3) & ~3
+            (count,) = u32.unpack_from(b, off)
+            off += 4
+            if count:
+                off = 4 + ((off - 4 + 7) & ~7)
+            if off + 8 * count > len(b):
+                raise ValueError(f"{count} doubles at offset {off} of {len(b)} bytes")
+            effort = struct.unpack_from(f"{order}{count}d", b, off)
+            off += 8 * count
+    except (struct.error, UnicodeDecodeError) as err:
+        raise ValueError(f"undecodable sensor_msgs/JointState ({len(b)} bytes): {err}") from err
+    except ValueError as err:
+        raise ValueError(f"undecodable sensor_msgs/JointState ({len(b)} bytes): {err}") from err
+    return TensionSample(sec, nanosec, names, effort)
 
 
 def now_s(node: Node) -> float:

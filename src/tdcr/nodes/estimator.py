@@ -18,9 +18,11 @@ from collections import deque
 from pathlib import Path
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, Pose, PoseArray
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, String
 from visualization_msgs.msg import Marker, MarkerArray
@@ -28,11 +30,9 @@ from visualization_msgs.msg import Marker, MarkerArray
 from tdcr.description import load_robot
 from tdcr.errors import ModelError, TdcrError
 from tdcr.estimation import AccuracyMonitor, Estimator, Rejection, TensionInput, accuracy_health, error_fields
-from rclpy.serialization import serialize_message
-
 from tdcr.interfaces import payload_from_event
-from tdcr.nodes.common import (EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, DiagnosticsPublisher, declare, from_time,
-                               pose_array_to_tips, to_time)
+from tdcr.nodes.common import (EVENT_QOS, SENSOR_PUB_QOS, SENSOR_QOS, DiagnosticsPublisher, declare,
+                               decode_joint_state, pose_array_to_tips, to_time)
 from tdcr.nodes.runner import run
 from tdcr.paths import models_dir
 
@@ -154,7 +154,8 @@ class EstimatorNode(Node):
         self.tips_pub = self.create_publisher(PoseArray, t.estimate_tips, SENSOR_PUB_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, t.estimate_markers, MARKER_QOS)
         self.error_pub = self.create_publisher(JointState, t.estimate_error, SENSOR_PUB_QOS)
-        self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS)
+        # Raw: the callback gets the CDR bytes, decoded later in _process (decode_joint_state).
+        self.create_subscription(JointState, input_topic, self._on_tension, SENSOR_QOS, raw=True)
         self.create_subscription(PoseArray, t.mocap_tips, self._on_mocap, SENSOR_QOS)
         # The trial's payload (latched): a residual model's physics hangs it at the tip.
         self.create_subscription(String, t.trial_event, self._on_trial_event, EVENT_QOS)
@@ -172,7 +173,7 @@ class EstimatorNode(Node):
         if kg is not None:
             self.predictor.set_payload(kg)
 
-    def _on_tension(self, msg: JointState) -> None:
+    def _on_tension(self, msg: bytes) -> None:
         received = time.time_ns()    # system clock, as the stamps (no message info: see runner, executors)
         gap, self._last_arrival = received - self._last_arrival, received
         # Sparse input (>= INLINE_GAP apart, e.g. 120-240 Hz), nothing queued, worker idle: estimate this
@@ -214,28 +215,33 @@ class EstimatorNode(Node):
                 n, self._overflow = self._overflow, 0
                 self._overflow_total += n
                 self.core.overflow(n, now=now)
-            for msg, received in batch:
+            for raw, received in batch:
                 waited = now_ns - received                          # both on the system clock
                 if self._max_wait_ns > 0 and waited > self._max_wait_ns:
                     self.core.skip(waited * 1e-9, now=now)
-                else:
-                    live.append(msg)
-            if len(live) == 1:   # the usual case below 500 Hz: the single-sample path, no batch stacking
-                m = live[0]
-                results = [self.core.estimate(from_time(m.header.stamp), m.name, m.effort, now=now)]
-            else:
-                results = self.core.estimate_batch([(from_time(m.header.stamp), m.name, m.effort) for m in live],
-                                                   now=now)
+                    continue
+                try:
+                    live.append(decode_joint_state(raw))
+                except ValueError as err:
+                    self.get_logger().warning(f"tension rejected: {err}", throttle_duration_sec=2.0)
+                    self.core.malformed(str(err), now=now)
             self._batches += 1
             self._batch_max = max(self._batch_max, len(batch))
+            if not live:
+                return
+            if len(live) == 1:   # the usual case below 500 Hz: the single-sample path, no batch stacking
+                m = live[0]
+                results = [self.core.estimate(m.sec + m.nanosec * 1e-9, m.name, m.effort, now=now)]
+            else:
+                results = self.core.estimate_batch([(m.sec + m.nanosec * 1e-9, m.name, m.effort) for m in live],
+                                                   now=now)
         last = None
         for msg, result in zip(live, results):
             if isinstance(result, Rejection):
                 self.get_logger().warning(f"tension rejected: {result}", throttle_duration_sec=2.0)
                 continue
             # exactly the input's stamp (no float round trip), published as serialized bytes (RawPoseArray)
-            self.tips_pub.publish(self._raw_tips.serialize(msg.header.stamp.sec, msg.header.stamp.nanosec,
-                                                           result.tips))
+            self.tips_pub.publish(self._raw_tips.serialize(msg.sec, msg.nanosec, result.tips))
             last = (msg, result)
         if last is None:
             return
@@ -244,7 +250,7 @@ class EstimatorNode(Node):
         if now - self._last_marker >= self._marker_period:
             self._last_marker = now
             with self._lock:
-                markers = self._markers(last[0].header.stamp)
+                markers = self._markers(Time(sec=last[0].sec, nanosec=last[0].nanosec))
             self.marker_pub.publish(markers)
 
     def close(self) -> None:
