@@ -46,11 +46,11 @@ class TensionInput:
             values = self.order.map(names, effort)
         except TendonNamesError as err:
             return Rejection(err.code, err.reason + (" (tension must be in `effort`)" if err.code == "shape" else ""))
+        if self.low <= values.min() and values.max() <= self.high:   # also False for a NaN: one test when valid
+            return values
         if not np.isfinite(values).all():
             bad = [f"{n}={v}" for n, v in zip(self.tendon_names, values) if not math.isfinite(v)]
             return Rejection("non_finite", f"non-finite tension {', '.join(bad)}")
-        if values.min() < self.low or values.max() > self.high:
-            bad = [f"{n}={v:.3f} N" for n, v in zip(self.tendon_names, values) if not self.low <= v <= self.high]
-            return Rejection("out_of_range", f"tension {', '.join(bad)} outside the model's range "
-                                             f"[{self.low:.3f}, {self.high:.3f}] N")
-        return values
+        bad = [f"{n}={v:.3f} N" for n, v in zip(self.tendon_names, values) if not self.low <= v <= self.high]
+        return Rejection("out_of_range", f"tension {', '.join(bad)} outside the model's range "
+                                         f"[{self.low:.3f}, {self.high:.3f}] N")

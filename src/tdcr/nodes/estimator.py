@@ -77,8 +77,8 @@ class RawPoseArray:
 
     def serialize(self, sec: int, nanosec: int, points: np.ndarray) -> bytes:
         struct.pack_into("<iI", self._buf, self._stamp, sec, nanosec)
-        for off, p in zip(self._points, points):
-            struct.pack_into("<3d", self._buf, off, float(p[0]), float(p[1]), float(p[2]))
+        for off, p in zip(self._points, points.tolist()):     # one conversion, not six numpy scalars
+            struct.pack_into("<3d", self._buf, off, *p)
         return bytes(self._buf)
 
 
