@@ -193,7 +193,8 @@ def main() -> int:
             trials_run[0] += 1
             trial_starts.append(time.time())
             return subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign",
-                                     args.campaign, "--all-payloads", "--out", str(tmp / "bags")], env=env,
+                                     args.campaign, "--all-payloads", "--out", str(tmp / "bags"),
+                                     "--rig", args.rig], env=env,
                                     stdout=open(tmp / f"trial-{trials_run[0]}.log", "w"), stderr=subprocess.STDOUT,
                                     preexec_fn=normal_priority)   # not the probe's SCHED_FIFO: as `tdcr up` runs it
 

@@ -41,3 +41,4 @@ realtime:
   sim_rig: 0
   mocap: 0
   estimator: 0
+  trial: 0

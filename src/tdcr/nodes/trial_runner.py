@@ -118,8 +118,10 @@ class TrialRunnerNode(Node):
 
 
 def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str | None, out_dir, settle_s: float = 1.0,
-                release_tension: float | None = None, max_skew: float = 0.005, wait_driver: float = 10.0) -> dict:
+                release_tension: float | None = None, max_skew: float = 0.005, wait_driver: float = 10.0,
+                priority: int = 0) -> dict:
     """`tdcr trial run`: the runner and (unless bag is None) the recorder in one process, with a progress bar.
+    `priority`: SCHED_FIFO for the process once its nodes are built (the rig's `realtime.trial`; 0: normal).
 
     Ctrl-C / SIGTERM: the runner releases the tendons, 0.5 s later the recorder closes the bag.
     """
@@ -183,7 +185,7 @@ def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str 
 
     try:
         run(build, argv=["tdcr"], finish=finish, until=until, quiesce=lambda: _handled(state),
-            name="trial", reraise=True)
+            name="trial", reraise=True, priority=priority)
     except TdcrError:
         bar.close()
         raise
