@@ -89,6 +89,18 @@ def stack_priorities(up_log: Path) -> list[str]:
     return lines
 
 
+def watchdog_trips(up_log: Path) -> int:
+    """How often the motor driver's command watchdog released the tendons (its log: "command watchdog:
+    no command for ..."): the trial process missed its deadline."""
+    import re
+
+    found = re.search(r"node logs: (\S+)/<node>.log", up_log.read_text())
+    if not found:
+        return 0
+    return sum(log.read_text(errors="replace").count("command watchdog: no command for")
+               for log in Path(found.group(1)).glob("*.log"))
+
+
 def summary(arrivals: list[tuple[float, float]]) -> dict:
     if len(arrivals) < 2:
         return {"received": len(arrivals)}
@@ -256,6 +268,10 @@ def main() -> int:
                 raise SystemExit(f"the trial campaign failed ({len(failed)} of {trials_run[0]} runs), so no trial ran: "
                                  + (tmp / failed[0]).read_text(errors="replace")[-600:])
             np.save(tmp / "trial_starts.npy", np.asarray(trial_starts))
+            result["command_watchdog_trips"] = watchdog_trips(tmp / "up.log")
+            result["trial_priority"] = sorted({ln.strip() for log in tmp.glob("trial-*.log")
+                                               for ln in log.read_text(errors="replace").splitlines()
+                                               if ln.startswith("trial: ")})
         result["stack_priorities"] = stack_priorities(tmp / "up.log")
         for k in wanted:
             s = result[k]

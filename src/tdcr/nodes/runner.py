@@ -206,7 +206,10 @@ def _spin(build, *, argv, threads, events, on_shutdown, until, finish, quiesce, 
         quiet_gc()
         # now that start-up is over; the log says what it got. `priority`: a process the launcher did not
         # start (`tdcr trial run`) says its own; else the launcher's (PRIORITY_ENV), if it handed one.
-        taken = take_launcher_priority() if priority is None else raise_process_priority(priority)
+        if priority is None:
+            taken = take_launcher_priority()
+        else:
+            taken = raise_process_priority(priority) if priority > 0 else None
         if taken is not None:
             print(f"{label}: {taken}", file=sys.stderr, flush=True)
         for n in nodes:
