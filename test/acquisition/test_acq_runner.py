@@ -125,7 +125,8 @@ def test_trial_run_ctrl_c_releases_tendons_and_closes_the_bag(ros_context, execu
     cmds = []
     driver.create_subscription(JointState, robot.topics.motor_command, cmds.append, SENSOR_QOS)
     executor.add_node(driver)
-    # the rig file's `realtime.trial`: the process runs under SCHED_FIFO at it once built (where allowed)
+    # the rig file's `realtime.trial`: the command clock thread, and only it, runs under SCHED_FIFO at it
+    # (where this host allows it): the recorder beside it keeps normal priority
     rig = yaml.safe_load((config_dir() / "rigs" / "sim.yaml").read_text())
     rig["realtime"]["trial"] = 7
     (tmp_path / "rig.yaml").write_text(yaml.safe_dump(rig))
@@ -137,9 +138,11 @@ def test_trial_run_ctrl_c_releases_tendons_and_closes_the_bag(ros_context, execu
     try:
         # wait until it pulls (a target above the pretension), then Ctrl-C
         assert spin_until(executor, lambda: cmds and max(cmds[-1].effort) > 1.0, 30.0), (tmp_path / "run.log").read_text()
-        policies = {(os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
-                    for t in os.listdir(f"/proc/{proc.pid}/task")}
-        assert policies == ({(os.SCHED_FIFO, 7)} if fifo_allowed() else {(os.SCHED_OTHER, 0)}), policies
+        policies = sorted((os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+                          for t in os.listdir(f"/proc/{proc.pid}/task"))
+        fifo = [p for p in policies if p != (os.SCHED_OTHER, 0)]
+        assert fifo == ([(os.SCHED_FIFO, 7)] if fifo_allowed() else []), policies
+        assert len(policies) > 5                     # the executor's and the middleware's threads, all normal
         proc.send_signal(signal.SIGINT)
         assert proc.wait(30) == 130
     finally:

@@ -38,7 +38,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from tdcr.errors import EXIT_FAULT, ConfigError, report_error  # noqa: F401 - EXIT_FAULT: the code run() returns on a fault
-from tdcr.rate import raise_process_priority, take_launcher_priority
+from tdcr.rate import take_launcher_priority
 
 
 def _program(argv: Sequence[str] | None) -> str:
@@ -90,7 +90,7 @@ EXECUTORS = ("default", "events")
 def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
         executor: str = "default", on_shutdown: Callable[[], None] | None = None,
         until: Callable[[], bool] | None = None, finish: Callable[[Sequence[Node]], None] | None = None, quiesce: Callable[[], int] | None = None,
-        name: str | None = None, reraise: bool = False, priority: int | None = None) -> int:
+        name: str | None = None, reraise: bool = False) -> int:
     """rclpy.init, build the nodes, spin them until SIGINT/SIGTERM or `until()`, and always clean up.
 
     A signal only sets a flag (no KeyboardInterrupt in the middle of a callback, which could cut a
@@ -101,8 +101,7 @@ def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = Non
     while the context is still valid (a node may still publish, e.g. a halt), and closes every node
     (`close()`, then `destroy_node()`). Errors: see the module doc; `name` labels them. `reraise`: an
     in-process caller (`tdcr trial run`, `tdcr record`) gets the exception and reports it itself.
-    `executor`: "default" or "events" (one thread only; see the module doc). `priority`: the SCHED_FIFO
-    priority to take once built, for a process the launcher did not start (None: the launcher's).
+    `executor`: "default" or "events" (one thread only; see the module doc).
     """
     if executor not in EXECUTORS:
         raise ValueError(f"executor must be one of {EXECUTORS}, got {executor!r}")
@@ -111,8 +110,7 @@ def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = Non
     label = name or _program(argv)
     try:
         return _spin(build, argv=argv, threads=threads, events=executor == "events", on_shutdown=on_shutdown,
-                     until=until, finish=finish, quiesce=quiesce, label=label, restore_signals=reraise,
-                     priority=priority)
+                     until=until, finish=finish, quiesce=quiesce, label=label, restore_signals=reraise)
     except Exception as err:  # noqa: BLE001 - reported in one place, see report_error
         if reraise:
             raise
@@ -157,8 +155,7 @@ def die_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
-def _spin(build, *, argv, threads, events, on_shutdown, until, finish, quiesce, label, restore_signals,
-          priority=None) -> int:
+def _spin(build, *, argv, threads, events, on_shutdown, until, finish, quiesce, label, restore_signals) -> int:
     args = list(argv) if argv is not None else sys.argv
     if not restore_signals:          # a node process of its own (an in-process caller keeps its life)
         die_with_parent()
@@ -204,12 +201,7 @@ def _spin(build, *, argv, threads, events, on_shutdown, until, finish, quiesce, 
     try:
         nodes = build()
         quiet_gc()
-        # now that start-up is over; the log says what it got. `priority`: a process the launcher did not
-        # start (`tdcr trial run`) says its own; else the launcher's (PRIORITY_ENV), if it handed one.
-        if priority is None:
-            taken = take_launcher_priority()
-        else:
-            taken = raise_process_priority(priority) if priority > 0 else None
+        taken = take_launcher_priority()     # now that start-up is over; the log says what it got
         if taken is not None:
             print(f"{label}: {taken}", file=sys.stderr, flush=True)
         for n in nodes:
