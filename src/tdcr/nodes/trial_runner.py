@@ -42,7 +42,10 @@ class TrialRunnerNode(Node):
         ids = [i for i in declare(self, "trials", "").split(",") if i]
         settle_s = float(declare(self, "settle_s", 1.0))
         release = float(declare(self, "release_tension", -1.0))    # N, < 0: the first trial's pretension
-        self.enable_timeout = float(declare(self, "enable_timeout", 3.0))   # s to wait for /tdcr/motor/enable
+        self.enable_timeout = float(declare(self, "enable_timeout", 3.0))   # s for /tdcr/motor/enable to appear
+        # s for the drives' answer: it reaches this process's executor behind the recorder's sensor streams,
+        # and at normal priority next to a SCHED_FIFO sensor path on 2 cores it took over 3 s (stall probe)
+        self.enable_answer_timeout = float(declare(self, "enable_answer_timeout", 10.0))
         self.wait_driver = float(declare(self, "wait_driver", 5.0))         # s to wait for a command subscriber
         if trials is None:
             campaign = load_campaign(campaign_name)
@@ -82,14 +85,17 @@ class TrialRunnerNode(Node):
                                 f"{self.wait_driver:.0f} s: is the rig up (`tdcr up`)?")
             wait_step()
         if self._enable.wait_for_service(timeout_sec=self.enable_timeout):
+            asked = time.monotonic()
             fut = self._enable.call_async(Trigger.Request())
-            end = time.monotonic() + self.enable_timeout
+            end = asked + self.enable_answer_timeout
             while not fut.done() and time.monotonic() < end:
                 wait_step()
             res = fut.result() if fut.done() else None
             if res is None or not res.success:
-                raise TdcrError(f"enabling the drives failed: {res.message if res else 'no answer'}; "
+                raise TdcrError(f"enabling the drives failed: {res.message if res else 'no answer'}"
+                                f"{'' if res else f' within {self.enable_answer_timeout:g} s'}; "
                                 f"see /diagnostics, then `tdcr can recover`")
+            self.get_logger().info(f"drives enabled (answer after {time.monotonic() - asked:.2f} s)")
         else:
             self.get_logger().warn(f"no {self.robot.services.motor_enable} service: assuming the drives are enabled")
         self.started = True
