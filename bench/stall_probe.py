@@ -205,8 +205,7 @@ def main() -> int:
             trials_run[0] += 1
             trial_starts.append(time.time())
             return subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign",
-                                     args.campaign, "--all-payloads", "--out", str(tmp / "bags"),
-                                     "--rig", args.rig], env=env,
+                                     args.campaign, "--all-payloads", "--out", str(tmp / "bags")], env=env,
                                     stdout=open(tmp / f"trial-{trials_run[0]}.log", "w"), stderr=subprocess.STDOUT,
                                     preexec_fn=normal_priority)   # not the probe's SCHED_FIFO: as `tdcr up` runs it
 
@@ -269,9 +268,6 @@ def main() -> int:
                                  + (tmp / failed[0]).read_text(errors="replace")[-600:])
             np.save(tmp / "trial_starts.npy", np.asarray(trial_starts))
             result["command_watchdog_trips"] = watchdog_trips(tmp / "up.log")
-            result["trial_priority"] = sorted({ln.strip() for log in tmp.glob("trial-*.log")
-                                               for ln in log.read_text(errors="replace").splitlines()
-                                               if ln.startswith("trial: ")})
         result["stack_priorities"] = stack_priorities(tmp / "up.log")
         for k in wanted:
             s = result[k]

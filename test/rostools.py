@@ -97,10 +97,3 @@ def wait_until(predicate: Callable[[], bool], timeout: float = 5.0, step: float 
             return True
         time.sleep(step)
     return predicate()
-
-
-def fifo_allowed() -> bool:
-    """Whether a process may take SCHED_FIFO here (root, CAP_SYS_NICE or an rtprio limit): the
-    stack's priorities are checked where they can be taken, normal priority elsewhere."""
-    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
-    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0

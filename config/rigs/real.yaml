@@ -33,10 +33,8 @@ command_watchdog:
 # once each is built where the OS allows it: give the lab user an rtprio limit
 # (/etc/security/limits.d: `@realtime - rtprio 98`) or CAP_SYS_NICE; else they run at normal priority
 # and their logs say so. The motor driver's SYNC cycle threads take 50/49/48 themselves.
-# `trial`: `tdcr trial run --rig real` (its motor commands have the 0.25 s watchdog below as deadline).
 realtime:
   loadcell: 55
   motor_driver: 45
   mocap: 45
   estimator: 50
-  trial: 40

@@ -35,10 +35,8 @@ command_watchdog:
 # SCHED_FIFO priorities of the sensor path's processes (tdcr.rig.RealtimeSettings, docs/can.md "Scheduling"),
 # taken once each is built and only where the OS allows it (else normal priority, said in its log): the
 # emulated devices first, as hardware keeps its own time; then the estimator. 0 or absent: normal.
-# `trial`: `tdcr trial run --rig sim-realtime` (the trial runner and its recorder) takes 40, below the
-# sensor path: at normal priority it starved behind it on 2 cores (command watchdog trips, see sim.yaml).
+# The trial runner stays at normal priority and can starve behind them on 2 cores (see sim.yaml).
 realtime:
   sim_rig: 60
   mocap: 45
   estimator: 50
-  trial: 40

@@ -41,4 +41,3 @@ realtime:
   sim_rig: 0
   mocap: 0
   estimator: 0
-  trial: 0

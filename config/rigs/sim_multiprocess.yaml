@@ -36,4 +36,3 @@ realtime:
   motor_driver: 45
   mocap: 45
   estimator: 50
-  trial: 40             # `tdcr trial run --rig sim_multiprocess`: below the sensor path (see sim-realtime.yaml)

@@ -59,17 +59,14 @@ class RealtimeSettings(_Model):
     once the node is built (tdcr.rate.raise_process_priority) where the OS allows it (CAP_SYS_NICE or an
     rtprio limit; else it stays at normal priority and its log says why). The emulated devices stand
     for hardware with clocks of their own, so they come first; then the nodes that stamp and publish
-    samples; then the estimator. `trial` is `tdcr trial run` (the trial runner and the recorder it
-    hosts): its motor commands have a deadline, the drives' command watchdog, so on a loaded host it
-    needs a priority too, below the sensor path. The monitor and the live view stay at normal
-    priority: they buffer (docs/DESIGN.md, QoS) and have no deadline of their own."""
+    samples; then the estimator. Recording, the monitor, the live view and the trial runner stay at
+    normal priority: they buffer (docs/DESIGN.md, QoS) and have no deadline of their own."""
 
     sim_rig: Priority = 0         # the emulated devices (composed layout: with both CAN nodes)
     loadcell: Priority = 0
     motor_driver: Priority = 0    # its SYNC cycle threads take their own (can.settings.cycle_priority)
     mocap: Priority = 0
     estimator: Priority = 0
-    trial: Priority = 0           # `tdcr trial run --rig ...` takes it once its nodes are built
 
 
 # CAN interfaces whose bus exists only inside one process (python-can `virtual`).

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -15,10 +14,9 @@ import pytest
 import yaml
 from acq_helpers import mcap_messages
 
-from rostools import fifo_allowed, ros_env, spin_until
+from rostools import ros_env, spin_until
 from tdcr.acquisition.runner import TrialSequencer, payload_groups, sample_phases, select_trials
 from tdcr.errors import ConfigError
-from tdcr.paths import config_dir
 from tdcr.trials import TrialSpec, load_campaign, tension_schedule
 
 
@@ -125,24 +123,13 @@ def test_trial_run_ctrl_c_releases_tendons_and_closes_the_bag(ros_context, execu
     cmds = []
     driver.create_subscription(JointState, robot.topics.motor_command, cmds.append, SENSOR_QOS)
     executor.add_node(driver)
-    # the rig file's `realtime.trial`: the command clock thread, and only it, runs under SCHED_FIFO at it
-    # (where this host allows it): the recorder beside it keeps normal priority
-    rig = yaml.safe_load((config_dir() / "rigs" / "sim.yaml").read_text())
-    rig["realtime"]["trial"] = 7
-    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(rig))
     log = open(tmp_path / "run.log", "w")
     proc = subprocess.Popen([sys.executable, "-m", "tdcr.cli.main", "trial", "run", "--campaign", str(campaign),
-                             "--record", "ctrlc", "--out", str(tmp_path), "--settle", "0.2",
-                             "--rig", str(tmp_path / "rig.yaml")],
+                             "--record", "ctrlc", "--out", str(tmp_path), "--settle", "0.2"],
                             stdout=log, stderr=subprocess.STDOUT, env=ros_env(ros_domain))
     try:
         # wait until it pulls (a target above the pretension), then Ctrl-C
         assert spin_until(executor, lambda: cmds and max(cmds[-1].effort) > 1.0, 30.0), (tmp_path / "run.log").read_text()
-        policies = sorted((os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
-                          for t in os.listdir(f"/proc/{proc.pid}/task"))
-        fifo = [p for p in policies if p != (os.SCHED_OTHER, 0)]
-        assert fifo == ([(os.SCHED_FIFO, 7)] if fifo_allowed() else []), policies
-        assert len(policies) > 5                     # the executor's and the middleware's threads, all normal
         proc.send_signal(signal.SIGINT)
         assert proc.wait(30) == 130
     finally:

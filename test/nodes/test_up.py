@@ -13,7 +13,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import JointState
 
-from rostools import fifo_allowed, ros_env, spin_until
+from rostools import ros_env, spin_until
 from tdcr.nodes.common import DIAGNOSTICS_QOS, SENSOR_QOS
 from tdcr.paths import config_dir
 
@@ -48,6 +48,11 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _fifo_allowed() -> bool:
+    code = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
 def _check_priorities(children: list[int], rig) -> None:
     """The rig file's `realtime` priorities: the sensor path's processes run SCHED_FIFO at them, every
     thread (where this host allows it), the rest at normal priority."""
@@ -58,7 +63,7 @@ def _check_priorities(children: list[int], rig) -> None:
         module = next((c for c in cmd if c.startswith("tdcr.nodes.")), "")
         by_node[module.rsplit(".", 1)[-1]] = pid
     assert {"sim_rig", "mocap", "monitor"} <= set(by_node), by_node
-    fifo = fifo_allowed()
+    fifo = _fifo_allowed()
     deadline = time.monotonic() + 20          # a node takes its priority once built
     for name in ("sim_rig", "mocap"):
         pid = by_node[name]

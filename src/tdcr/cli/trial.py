@@ -21,8 +21,6 @@ def register(sub) -> None:
     r.add_argument("--no-record", action="store_true", help="do not record (a recorder runs elsewhere)")
     r.add_argument("--out", type=Path, default=None, help="folder for bags (default bags/ or TDCR_BAGS_DIR)")
     r.add_argument("--robot", type=Path, default=None)
-    r.add_argument("--rig", default="sim", help="rig settings whose `realtime.trial` SCHED_FIFO priority the "
-                                                "command clock takes (sim, sim-realtime, real, or a path; default sim)")
     r.add_argument("--settle", type=float, default=1.0, help="s at pretension before each trial (default 1)")
     r.add_argument("--release-tension", type=float, default=None, help="N commanded at the end / on stop")
     r.add_argument("--max-skew", type=float, default=0.005, help="s, largest tension-sample distance of a pair")
@@ -52,11 +50,9 @@ def _run(args) -> int:
     from tdcr.description import load_robot
     from tdcr.errors import ConfigError
     from tdcr.paths import bags_dir
-    from tdcr.rig import load_rig
     from tdcr.trials import load_campaign
 
     load_robot(args.robot)                      # fail on a bad description before anything starts
-    load_rig(args.rig)                          # and on a bad rig file
     campaign = load_campaign(args.campaign)
     trials = select_trials(campaign, payload_g=args.payload_g, ids=args.trial or None)
     groups = payload_groups(trials)
@@ -69,7 +65,7 @@ def _run(args) -> int:
     session = importlib.import_module("tdcr.nodes.trial_runner").run_session
     result = session(trials, campaign=campaign.name, robot=args.robot, bag=None if args.no_record else name,
                      out_dir=args.out or bags_dir(), settle_s=args.settle, release_tension=args.release_tension,
-                     max_skew=args.max_skew, wait_driver=args.wait_driver, rig=args.rig)
+                     max_skew=args.max_skew, wait_driver=args.wait_driver)
     done = result["completed"]
     print(f"trials completed: {len(done)}/{len(trials)}"
           + (" (interrupted: tendons released)" if result["interrupted"] else ""))

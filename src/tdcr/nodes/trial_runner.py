@@ -4,15 +4,10 @@ Thin: `tdcr.acquisition.runner.TrialSequencer` decides targets and phases; this 
 mocap rate, publishes, and on stop (Ctrl-C, SIGTERM, end) commands the release tension. Run alone
 (`python -m tdcr.nodes.trial_runner --ros-args -p campaign:=demo`) or from `tdcr trial run`, which
 composes it with the recorder in one process.
-
-The commands have a deadline, the drives' command watchdog, so they come from a clock thread of their
-own (`tdcr.rate.run_at_fixed_rate`), not from the executor the recorder shares: that thread alone runs
-under SCHED_FIFO at the rig file's `realtime.trial` (0: normal priority), below the sensor path.
 """
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
 
@@ -26,8 +21,6 @@ from tdcr.description import load_robot
 from tdcr.errors import TdcrError
 from tdcr.interfaces import TrialEvent
 from tdcr.nodes.common import EVENT_QOS, SENSOR_QOS, declare, joint_state, now_s
-from tdcr.rate import raise_thread_priority, run_at_fixed_rate
-from tdcr.rig import load_rig
 from tdcr.trials import TrialSpec, load_campaign
 
 
@@ -36,7 +29,7 @@ class TrialRunnerNode(Node):
                  **node_kwargs) -> None:
         super().__init__("tdcr_trial_runner", **node_kwargs)
         self.robot = load_robot(declare(self, "robot", "") or None)
-        self.command_priority = load_rig(declare(self, "rig", "sim")).realtime.trial   # the clock thread's
+        declare(self, "rig", "sim")
         campaign_name = declare(self, "campaign", "demo")
         payload = float(declare(self, "payload_g", -1.0))          # < 0: the campaign's own payloads
         ids = [i for i in declare(self, "trials", "").split(",") if i]
@@ -60,10 +53,7 @@ class TrialRunnerNode(Node):
         self._on_event = on_event
         self.started = False
         self.released = False
-        self.failure: BaseException | None = None     # what stopped the command clock, if anything did
-        self._lock = threading.Lock()                 # the sequencer: clock thread vs stop()
-        self._halt = threading.Event()
-        self._command_thread: threading.Thread | None = None
+        self._timer = None
 
     # -- bring-up ------------------------------------------------------------------------------
     def start(self, executor=None) -> None:
@@ -99,27 +89,15 @@ class TrialRunnerNode(Node):
         else:
             self.get_logger().warn(f"no {self.robot.services.motor_enable} service: assuming the drives are enabled")
         self.started = True
-        self._command_thread = threading.Thread(target=self._command_clock, name="trial-commands", daemon=True)
-        self._command_thread.start()
+        self._timer = self.create_timer(1.0 / self.robot.mocap.rate, self._tick)
 
     @property
     def done(self) -> bool:
-        return self.seq.done or self.failure is not None
-
-    def _command_clock(self) -> None:
-        if self.command_priority > 0:
-            self.get_logger().info(f"command clock: {raise_thread_priority(self.command_priority)}")
-        run_at_fixed_rate(1.0 / self.robot.mocap.rate, self._tick, self._halt)
+        return self.seq.done
 
     def _tick(self) -> None:
-        try:
-            with self._lock:
-                if not self.seq.done:
-                    self._apply(self.seq.step(now_s(self)))
-        except Exception as err:  # noqa: BLE001 - reported by run_session / the log; the driver's watchdog releases
-            self.failure = err
-            self._halt.set()
-            self.get_logger().error(f"the command clock stopped: {type(err).__name__}: {err}")
+        if not self.seq.done:
+            self._apply(self.seq.step(now_s(self)))
 
     def _apply(self, step: Step) -> None:
         stamp = now_s(self)
@@ -129,20 +107,16 @@ class TrialRunnerNode(Node):
                 self._on_event(ev)
         if step.command is not None:
             self.cmd_pub.publish(joint_state(stamp, self._names, effort=step.command))
-        if step.done:
-            self._halt.set()
+        if step.done and self._timer is not None:
+            self._timer.cancel()
             self.released = True
 
     def stop(self, reason: str = "stopped") -> None:
         """Abort (if running) and release every tendon; safe to call more than once."""
-        self._halt.set()
-        if self._command_thread is not None and self._command_thread is not threading.current_thread():
-            self._command_thread.join(timeout=2.0)
-        with self._lock:
-            if self.released and self.seq.done:
-                return
-            self._apply(self.seq.abort(reason))
-            self.released = True
+        if self.released and self.seq.done:
+            return
+        self._apply(self.seq.abort(reason))
+        self.released = True
 
     def close(self) -> None:
         if self.started and not self.released:
@@ -150,10 +124,8 @@ class TrialRunnerNode(Node):
 
 
 def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str | None, out_dir, settle_s: float = 1.0,
-                release_tension: float | None = None, max_skew: float = 0.005, wait_driver: float = 10.0,
-                rig: str = "sim") -> dict:
+                release_tension: float | None = None, max_skew: float = 0.005, wait_driver: float = 10.0) -> dict:
     """`tdcr trial run`: the runner and (unless bag is None) the recorder in one process, with a progress bar.
-    `rig`: the rig settings whose `realtime.trial` the runner's command clock takes (0: normal priority).
 
     Ctrl-C / SIGTERM: the runner releases the tendons, 0.5 s later the recorder closes the bag.
     """
@@ -165,7 +137,7 @@ def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str 
 
     common = [Parameter("robot", value=str(robot or ""))]
     runner_params = common + [Parameter("campaign", value=campaign), Parameter("settle_s", value=float(settle_s)),
-                              Parameter("wait_driver", value=float(wait_driver)), Parameter("rig", value=str(rig))]
+                              Parameter("wait_driver", value=float(wait_driver))]
     if release_tension is not None:
         runner_params.append(Parameter("release_tension", value=float(release_tension)))
     state: dict = {}
@@ -221,9 +193,6 @@ def run_session(trials: list[TrialSpec], *, campaign: str, robot=None, bag: str 
     except TdcrError:
         bar.close()
         raise
-    if state["runner"].failure is not None:
-        err = state["runner"].failure
-        raise TdcrError(f"the trial runner's command clock failed: {type(err).__name__}: {err}") from err
     rec = state.get("recorder")
     return {"completed": list(state["runner"].seq.completed), "interrupted": bool(state.get("interrupted")),
             "bag": str(rec.rec.path) if rec is not None else None,
