@@ -132,8 +132,8 @@ def _encoder(module, in_mean: np.ndarray, in_std: np.ndarray, *, ones_feature: b
 # FusedGAANet._numpy_call makes ~30 numpy calls a sample. Back to back that is 45 us, but live at 120 Hz
 # each sample follows an 8 ms sleep, after which this VM runs cold: 450-520 us (measured, paper model).
 # `_forward` is the same arithmetic in one numba call, BLAS for the products: 13-19 us back to back,
-# 240-290 us after the sleep, interleaved in one process (docs/estimation.md, "The executor and the
-# cold path"). Loops instead of BLAS were no faster cold and slower warm (measured). FusedGAANet uses
+# 240-290 us after the sleep, interleaved in one process (docs/estimation.md, "Fewer, larger native
+# calls"). Loops instead of BLAS were no faster cold and slower warm (measured). FusedGAANet uses
 # it for the paper's structure (two encoder blocks, attention, two decoder blocks), the numpy path for
 # any other. Its softmax is the max-subtracted one, which cannot overflow, for every latent length.
 

@@ -66,13 +66,13 @@ def decode_joint_state(raw: bytes) -> TensionSample:
     """Decode the CDR bytes of a sensor_msgs/JointState taken raw (`create_subscription(..., raw=True)`):
     header (stamp, frame_id), name, position, velocity, effort, with CDR alignment (8 for doubles,
     counted after the 4-byte encapsulation header). Bytes after the message are ignored, as a DDS
-    reader does: rmw_fastrtps can hand over a few (rclpy's own serialize_message output has 8).
+    reader does (rclpy's own serialize_message output carries 8 of them).
     Raises ValueError naming the problem for anything else: truncated, a length past the end, a name
     that is not UTF-8, an encapsulation other than plain CDR.
 
     Why not rclpy's message: building its Python object took ~270 us a message when each follows an
     8 ms sleep, as live at 120 Hz on this VM, this decode ~80-100 us (measured; docs/estimation.md,
-    "The executor and the cold path"). rosbags' decoder refuses the trailing bytes (a size check).
+    "Fewer, larger native calls"). rosbags' decoder refuses the trailing bytes (a size check).
     """
     b = memoryview(raw)
     try:
