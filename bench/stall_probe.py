@@ -75,15 +75,20 @@ def normal_priority() -> None:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
+def node_logs(up_log: Path) -> list[Path]:
+    """The node logs of the run `tdcr up` wrote up_log for (its "node logs: DIR/<node>.log" line)."""
+    import re
+
+    found = re.search(r"node logs: (\S+)/<node>.log", up_log.read_text())
+    return sorted(Path(found.group(1)).glob("*.log")) if found else []
+
+
 def stack_priorities(up_log: Path) -> list[str]:
     """What each node process took ("sim_rig: SCHED_FIFO 60 (25 threads)"), from its log in the run's folder."""
     import re
 
-    found = re.search(r"node logs: (\S+)/<node>.log", up_log.read_text())
-    if not found:
-        return []
     lines = []
-    for log in sorted(Path(found.group(1)).glob("*.log")):
+    for log in node_logs(up_log):
         lines += [ln.strip() for ln in log.read_text(errors="replace").splitlines()
                   if re.match(r"^\w+: (SCHED_FIFO|normal priority)", ln)]
     return lines
@@ -92,13 +97,7 @@ def stack_priorities(up_log: Path) -> list[str]:
 def watchdog_trips(up_log: Path) -> int:
     """How often the motor driver's command watchdog released the tendons (its log: "command watchdog:
     no command for ..."): the trial process missed its deadline."""
-    import re
-
-    found = re.search(r"node logs: (\S+)/<node>.log", up_log.read_text())
-    if not found:
-        return 0
-    return sum(log.read_text(errors="replace").count("command watchdog: no command for")
-               for log in Path(found.group(1)).glob("*.log"))
+    return sum(log.read_text(errors="replace").count("command watchdog: no command for") for log in node_logs(up_log))
 
 
 def summary(arrivals: list[tuple[float, float]]) -> dict:

@@ -143,8 +143,7 @@ def _forward(t1, w0, b0, pool0, x1, g1, w1, b1, pool1, h1, w_att, c, n_latent, b
     # encoder block 0: one dense product on [t, 1], max over the pooling window's slots, shift, ReLU
     y0 = w0 @ t1
     n0 = b0.shape[0]
-    h0 = x1                       # block 1's gathered input reads block 0's map + a trailing 0
-    z0 = np.empty(n0 + 1, np.float32)
+    z0 = np.empty(n0 + 1, np.float32)     # block 0's map + a trailing 0 (the next conv's padding)
     for q in range(n0):
         v = y0[q]
         for j in range(1, pool0):
@@ -153,9 +152,9 @@ def _forward(t1, w0, b0, pool0, x1, g1, w1, b1, pool1, h1, w_att, c, n_latent, b
     z0[n0] = 0.0
     for r in range(g1.shape[0]):
         for q in range(g1.shape[1]):
-            h0[r, q] = z0[g1[r, q]]
+            x1[r, q] = z0[g1[r, q]]       # block 1's gathered input
     # encoder block 1: the gathered conv as one product, then pool, shift, ReLU; tokens (L, C + 1)
-    y1 = (h0 @ w1).reshape(-1)
+    y1 = (x1 @ w1).reshape(-1)
     n1 = b1.shape[0]
     for q in range(n1):
         v = y1[q]

@@ -58,6 +58,11 @@ class TensionSample:
     name: list[str]
     effort: tuple[float, ...]
 
+    @property
+    def stamp(self) -> float:
+        """s, as from_time gives it for a message's header.stamp."""
+        return self.sec + self.nanosec * 1e-9
+
 
 _CDR_BYTE_ORDER = {0x00: ">", 0x01: "<"}   # encapsulation kind CDR_BE / CDR_LE (RTPS 2.3, 10.5)
 
@@ -108,9 +113,7 @@ def decode_joint_state(raw: bytes) -> TensionSample:
                 raise ValueError(f"{count} doubles at offset {off} of {len(b)} bytes")
             effort = struct.unpack_from(f"{order}{count}d", b, off)
             off += 8 * count
-    except (struct.error, UnicodeDecodeError) as err:
-        raise ValueError(f"undecodable sensor_msgs/JointState ({len(b)} bytes): {err}") from err
-    except ValueError as err:
+    except (struct.error, ValueError) as err:     # ValueError includes UnicodeDecodeError
         raise ValueError(f"undecodable sensor_msgs/JointState ({len(b)} bytes): {err}") from err
     return TensionSample(sec, nanosec, names, effort)
 

@@ -99,8 +99,9 @@ class EstimatorNode(Node):
         tolerance = tolerance if tolerance > 0 else 1.0 / robot.loadcells.rate
         # Load shedding (off by default): a message that waited longer than this (s, from its callback:
         # the events executor the node runs on cannot pass the DDS reception time) is skipped and counted
-        # as "stale". With batching a backlog left by a host stall is worked off in one batch, so nothing needs shedding (measured: 0.5 s shed 3-9 % at 1 kHz through
-        # 0.5-1 s stalls of the host while the batches kept up); > 0 bounds the latency of what is published.
+        # as "stale". With batching a backlog left by a host stall is worked off in one batch, so nothing
+        # needs shedding (measured: 0.5 s shed 3-9 % at 1 kHz through 0.5-1 s stalls of the host while the
+        # batches kept up); > 0 bounds the latency of what is published.
         self._max_wait_ns = int(float(declare(self, "max_queue_delay", 0.0)) * 1e9)
         # The subscription callback only queues; a worker thread takes ALL waiting messages, runs ONE
         # batched inference and publishes each estimate with its own stamp (keeps up at 1 kHz input).
@@ -231,10 +232,9 @@ class EstimatorNode(Node):
                 return
             if len(live) == 1:   # the usual case below 500 Hz: the single-sample path, no batch stacking
                 m = live[0]
-                results = [self.core.estimate(m.sec + m.nanosec * 1e-9, m.name, m.effort, now=now)]
+                results = [self.core.estimate(m.stamp, m.name, m.effort, now=now)]
             else:
-                results = self.core.estimate_batch([(m.sec + m.nanosec * 1e-9, m.name, m.effort) for m in live],
-                                                   now=now)
+                results = self.core.estimate_batch([(m.stamp, m.name, m.effort) for m in live], now=now)
         last = None
         for msg, result in zip(live, results):
             if isinstance(result, Rejection):

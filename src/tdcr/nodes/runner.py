@@ -89,8 +89,8 @@ EXECUTORS = ("default", "events")
 
 def run(build: Callable[[], Sequence[Node]], *, argv: Sequence[str] | None = None, threads: int = 1,
         executor: str = "default", on_shutdown: Callable[[], None] | None = None,
-        until: Callable[[], bool] | None = None, finish: Callable[[Sequence[Node]], None] | None = None, quiesce: Callable[[], int] | None = None,
-        name: str | None = None, reraise: bool = False) -> int:
+        until: Callable[[], bool] | None = None, finish: Callable[[Sequence[Node]], None] | None = None,
+        quiesce: Callable[[], int] | None = None, name: str | None = None, reraise: bool = False) -> int:
     """rclpy.init, build the nodes, spin them until SIGINT/SIGTERM or `until()`, and always clean up.
 
     A signal only sets a flag (no KeyboardInterrupt in the middle of a callback, which could cut a
